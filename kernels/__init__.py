@@ -1,0 +1,1 @@
+"""OpenCL C sources of meshparam (installed as ``meshparam.kernels``); see issue 4."""

@@ -1,0 +1,534 @@
+"""Reading and writing triangle surfaces (OBJ, OFF, PLY, STL) with the row order kept.
+
+The contract of DESIGN.md section 1 ("same row order") starts here: for OBJ, OFF and PLY,
+:func:`read_surface` returns exactly the file's vertices in the file's order and its faces in the
+file's order. Nothing is merged, reordered, dropped or triangulated; a polygon with more than three
+corners is an error. STL is the one exception: it stores every facet with its own three corners and
+no shared vertices, so exactly coincident corners are merged (in order of first appearance) to rebuild
+the vertex rows.
+
+:func:`write_surface` writes to a temporary file in the target's folder and renames it into place, so
+an output is never half-written.
+"""
+from __future__ import annotations
+
+import os
+import re
+import secrets
+import struct
+from pathlib import Path
+
+import numpy as np
+
+from .errors import MeshParamError, MeshReadError, MeshValidationError
+
+__all__ = ["SURFACE_FORMATS", "read_surface", "write_surface"]
+
+SURFACE_FORMATS = (".obj", ".off", ".ply", ".stl")
+
+
+# --------------------------------------------------------------------------------------------------
+# public API
+# --------------------------------------------------------------------------------------------------
+def read_surface(path) -> tuple[np.ndarray, np.ndarray]:
+    """Read a triangle surface, keeping the file's rows.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        File ending in one of :data:`SURFACE_FORMATS` (case-insensitive). OBJ (``f`` entries ``i``,
+        ``i/j``, ``i//k``, ``i/j/k``, negative relative indices), OFF (also ``COFF``/``NOFF``/``STOFF``
+        headers and ``#`` comments), PLY (ascii, binary little and big endian) and STL (ascii, binary).
+
+    Returns
+    -------
+    V : (n, 3) float64 array
+        Vertex positions, in file order (for STL: coincident corners merged, first appearance first).
+    F : (m, 3) int64 array
+        Triangles as 0-based vertex indices, in file order.
+
+    Raises
+    ------
+    MeshReadError
+        Missing or unreadable file, unknown extension, parse failure (the message names the file and
+        the line or byte offset).
+    MeshValidationError
+        ``empty`` (no vertices or no faces), ``non_triangle_faces`` (a face with other than three
+        corners: count, first face and its size), ``index_out_of_range`` (count and first offending
+        value). The mesh is named by the file name.
+
+    Examples
+    --------
+    >>> V, F = read_surface("spot.obj")  # doctest: +SKIP
+    >>> V.shape, F.shape  # doctest: +SKIP
+    ((2930, 3), (5856, 3))
+    """
+    path = Path(path)
+    name = path.name
+    ext = path.suffix.lower()
+    if ext not in _READERS:
+        raise MeshReadError(name, f"unknown extension {path.suffix!r}; supported: {', '.join(SURFACE_FORMATS)}")
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise MeshReadError(name, f"no such file: {str(path)!r}") from None
+    except OSError as exc:
+        raise MeshReadError(name, f"cannot read {str(path)!r}: {exc.strerror or exc}") from None
+    V, F = _READERS[ext](data, name)
+    V = np.ascontiguousarray(V, dtype=np.float64).reshape(-1, 3)
+    F = np.ascontiguousarray(F, dtype=np.int64).reshape(-1, 3)
+    if len(V) == 0 or len(F) == 0:
+        raise MeshValidationError(name, "empty", f"the file has {len(V)} vertices and {len(F)} faces")
+    return V, F
+
+
+def write_surface(path, V, F) -> None:
+    """Write a triangle surface atomically, the format chosen by the extension.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Output file ending in one of :data:`SURFACE_FORMATS`. OBJ and OFF are text with full precision
+        (``%.17g``, so they read back bit for bit); PLY is binary little-endian with double coordinates
+        (exact); STL is binary with float32 coordinates (the format's only precision).
+    V : (n, 3) float array
+    F : (m, 3) int array
+        0-based triangles.
+
+    Raises
+    ------
+    MeshParamError
+        Unknown extension (names it and the supported ones), arrays of the wrong shape, or indices
+        outside ``[0, n)``; nothing is written then.
+    OSError
+        The folder does not exist or is not writable; nothing is left behind.
+
+    Notes
+    -----
+    The data go to a temporary file in the same folder, renamed over ``path`` with :func:`os.replace`
+    once complete. On any failure the temporary file is removed and ``path`` is left as it was.
+    """
+    path = Path(path)
+    ext = path.suffix.lower()
+    if ext not in _WRITERS:
+        raise MeshParamError(
+            f"{path.name}: cannot write extension {path.suffix!r}; supported: {', '.join(SURFACE_FORMATS)}"
+        )
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F)
+    if V.ndim != 2 or V.shape[1] != 3:
+        raise MeshParamError(f"{path.name}: V must have shape (n, 3), got {V.shape}")
+    if F.ndim != 2 or F.shape[1] != 3 or (F.size and F.dtype.kind not in "iu"):
+        raise MeshParamError(f"{path.name}: F must be an (m, 3) integer array, got {F.shape} {F.dtype}")
+    F = F.astype(np.int64, copy=False)
+    if F.size and (F.min() < 0 or F.max() >= len(V)):
+        raise MeshParamError(
+            f"{path.name}: F indices must lie in [0, {len(V) - 1}], got [{F.min()}, {F.max()}]"
+        )
+    directory = path.parent
+    tmp = directory / f".{path.name}.{secrets.token_hex(6)}.tmp"
+    try:
+        with open(tmp, "xb") as fh:
+            _WRITERS[ext](fh, V, F)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+# --------------------------------------------------------------------------------------------------
+# shared helpers
+# --------------------------------------------------------------------------------------------------
+def _decode(data: bytes) -> str:
+    return data.decode("utf-8", errors="replace")
+
+
+def _check_polygon_sizes(sizes: np.ndarray, name: str) -> None:
+    """Raise ``non_triangle_faces`` if any face has other than 3 corners (sizes in file order)."""
+    bad = np.flatnonzero(sizes != 3)
+    if bad.size:
+        first = int(bad[0])
+        raise MeshValidationError(
+            name,
+            "non_triangle_faces",
+            f"{bad.size} {'face is not a triangle' if bad.size == 1 else 'faces are not triangles'} "
+            f"(face {first} has {int(sizes[first])} vertices); "
+            "triangulate first",
+        )
+
+
+def _check_range(F: np.ndarray, raw: np.ndarray, n_vertices: int, name: str, *, base: int) -> None:
+    """Raise ``index_out_of_range`` for indices outside ``[0, n_vertices)``; ``raw`` are the file's values."""
+    bad = (F < 0) | (F >= n_vertices)
+    if bad.any():
+        rows = np.flatnonzero(bad.any(axis=1))
+        f0 = int(rows[0])
+        value = int(raw.reshape(-1, 3)[f0][bad[f0]][0])
+        lo, hi = base, n_vertices - 1 + base
+        raise MeshValidationError(
+            name,
+            "index_out_of_range",
+            f"{rows.size} {'face refers' if rows.size == 1 else 'faces refer'} to missing vertices (face {f0} has index {value}; "
+            f"the file has {n_vertices} vertices, valid indices {lo}..{hi})",
+        )
+
+
+def _floats(tokens, name: str, what: str) -> np.ndarray:
+    try:
+        return np.array(tokens, dtype=np.float64)
+    except ValueError:
+        for t in tokens if not tokens or isinstance(tokens[0], str) else (x for r in tokens for x in r):
+            try:
+                float(t)
+            except ValueError:
+                raise MeshReadError(name, f"cannot parse {what} value {t!r} as a number") from None
+        raise MeshReadError(name, f"cannot parse {what} values") from None
+
+
+def _ints(tokens, name: str, what: str) -> np.ndarray:
+    try:
+        return np.fromiter(map(int, tokens), dtype=np.int64, count=len(tokens))
+    except ValueError:
+        for t in tokens:
+            try:
+                int(t)
+            except ValueError:
+                raise MeshReadError(name, f"cannot parse {what} {t!r} as an integer") from None
+        raise
+
+
+# --------------------------------------------------------------------------------------------------
+# OBJ
+# --------------------------------------------------------------------------------------------------
+_OBJ_V = re.compile(r"^[ \t]*v(?=[ \t]|$)([^\n]*)", re.MULTILINE)
+_OBJ_F = re.compile(r"^[ \t]*f(?=[ \t]|$)([^\n]*)", re.MULTILINE)
+
+
+def _read_obj(data: bytes, name: str):
+    text = _decode(data)
+    if "\r" in text:
+        text = text.replace("\r\n", "\n").replace("\r", "\n")
+    if "\\\n" in text:  # line continuation
+        text = text.replace("\\\n", " ")
+    vbodies, fbodies = _OBJ_V.findall(text), _OBJ_F.findall(text)
+    if "#" in text:  # trailing comments
+        vbodies = [b.partition("#")[0] for b in vbodies]
+        fbodies = [b.partition("#")[0] for b in fbodies]
+    vrows = [b.split() for b in vbodies]
+    short = [k for k, r in enumerate(vrows) if len(r) < 3]
+    if short:
+        raise MeshReadError(name, f"vertex {short[0]} has fewer than 3 coordinates: {' '.join(vrows[short[0]])!r}")
+    if all(len(r) == 3 for r in vrows):
+        V = _floats([t for r in vrows for t in r], name, "vertex").reshape(-1, 3)
+    else:  # 'v x y z w' or 'v x y z r g b': the position is the first three
+        V = _floats([t for r in vrows for t in r[:3]], name, "vertex").reshape(-1, 3)
+    frows = [b.split() for b in fbodies]
+    sizes = np.fromiter(map(len, frows), dtype=np.int64, count=len(frows))
+    _check_polygon_sizes(sizes, name)
+    tokens = [t for r in frows for t in r]
+    if any("/" in t for t in tokens):
+        tokens = [t.partition("/")[0] for t in tokens]
+    raw = _ints(tokens, name, "face index").reshape(-1, 3)
+    F = raw - 1
+    if (raw < 0).any():  # relative indices count back from the last vertex defined before the face
+        vpos = [m.start() for m in _OBJ_V.finditer(text)]
+        fpos = [m.start() for m in _OBJ_F.finditer(text)]
+        base = np.searchsorted(np.asarray(vpos), np.asarray(fpos))[:, None]
+        F = np.where(raw < 0, base + raw, F)
+    _check_range(F, raw, len(V), name, base=1)  # index 0 maps to -1: out of range
+    return V, F
+
+
+def _write_obj(fh, V, F):
+    fh.write(b"# written by meshparam\n")
+    if len(V):
+        fh.write((("v %.17g %.17g %.17g\n" * len(V)) % tuple(V.ravel().tolist())).encode("ascii"))
+    if len(F):
+        fh.write((("f %d %d %d\n" * len(F)) % tuple((F + 1).ravel().tolist())).encode("ascii"))
+
+
+# --------------------------------------------------------------------------------------------------
+# OFF
+# --------------------------------------------------------------------------------------------------
+_OFF_HEADER = re.compile(r"^(ST)?(C)?(N)?(4)?(n)?OFF$")
+
+
+def _read_off(data: bytes, name: str):
+    text = _decode(data)
+    raw_lines = text.splitlines()
+    if "#" in text:
+        raw_lines = [ln.partition("#")[0] for ln in raw_lines]
+    lines = [s for s in (ln.strip() for ln in raw_lines) if s]
+    if not lines:
+        raise MeshValidationError(name, "empty", "the file has no content")
+    head = lines[0].split()
+    match = _OFF_HEADER.match(head[0])
+    if match:
+        if match.group(4) or match.group(5) or "BINARY" in head[1:]:
+            raise MeshReadError(name, f"unsupported OFF variant {lines[0]!r} (only 3-D ascii OFF)")
+        counts, pos = head[1:], 1
+    elif head[0].lstrip("+-").isdigit():
+        counts, pos = [], 0
+    else:
+        raise MeshReadError(name, f"not an OFF file: first line {lines[0]!r}")
+    while len(counts) < 2 and pos < len(lines):
+        counts += lines[pos].split()
+        pos += 1
+    try:
+        nv, nf = int(counts[0]), int(counts[1])
+    except (ValueError, IndexError):
+        raise MeshReadError(name, f"cannot read the vertex and face counts from {' '.join(counts)!r}") from None
+    vlines = lines[pos:pos + nv]
+    flines = lines[pos + nv:pos + nv + nf]
+    if len(vlines) < nv or len(flines) < nf:
+        raise MeshReadError(
+            name, f"the header declares {nv} vertices and {nf} faces, but the file ends after "
+            f"{len(vlines)} vertex lines and {len(flines)} face lines"
+        )
+    vrows = [ln.split() for ln in vlines]
+    short = [k for k, r in enumerate(vrows) if len(r) < 3]
+    if short:
+        raise MeshReadError(name, f"vertex {short[0]} ({vlines[short[0]]!r}) has fewer than 3 coordinates")
+    V = _floats([r[:3] for r in vrows], name, "vertex").reshape(-1, 3)
+    frows = [ln.split() for ln in flines]
+    sizes = _ints([r[0] for r in frows], name, "face size")
+    _check_polygon_sizes(sizes, name)
+    short = [k for k, r in enumerate(frows) if len(r) < 4]
+    if short:
+        raise MeshReadError(name, f"face {short[0]} ({flines[short[0]]!r}) lists fewer than 3 indices")
+    raw = _ints([t for r in frows for t in r[1:4]], name, "face index").reshape(-1, 3)
+    _check_range(raw, raw, len(V), name, base=0)
+    return V, raw
+
+
+def _write_off(fh, V, F):
+    fh.write(f"OFF\n{len(V)} {len(F)} 0\n".encode("ascii"))
+    if len(V):
+        fh.write((("%.17g %.17g %.17g\n" * len(V)) % tuple(V.ravel().tolist())).encode("ascii"))
+    if len(F):
+        fh.write((("3 %d %d %d\n" * len(F)) % tuple(F.ravel().tolist())).encode("ascii"))
+
+
+# --------------------------------------------------------------------------------------------------
+# PLY (own reader: meshio groups mixed polygon sizes, which would lose the face order)
+# --------------------------------------------------------------------------------------------------
+_PLY_TYPES = {
+    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
+    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
+    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+    "int64": "i8", "uint64": "u8",
+}
+
+_STRUCT_CODES = {"i1": "b", "u1": "B", "i2": "h", "u2": "H", "i4": "i", "u4": "I",
+                 "i8": "q", "u8": "Q", "f4": "f", "f8": "d"}
+
+
+def _ply_header(data: bytes, name: str):
+    end = re.search(rb"end_header[ \t]*\r?\n", data)
+    if not data.startswith(b"ply") or end is None:
+        raise MeshReadError(name, "not a PLY file (no 'ply' magic or no 'end_header')")
+    fmt, elements = None, []
+    for line in _decode(data[:end.start()]).splitlines()[1:]:
+        tok = line.split()
+        if not tok or tok[0] in ("comment", "obj_info"):
+            continue
+        try:
+            if tok[0] == "format":
+                fmt = tok[1]
+            elif tok[0] == "element":
+                elements.append((tok[1], int(tok[2]), []))
+            elif tok[0] == "property" and tok[1] == "list":
+                elements[-1][2].append((tok[4], _PLY_TYPES[tok[2]], _PLY_TYPES[tok[3]]))
+            elif tok[0] == "property":
+                elements[-1][2].append((tok[2], _PLY_TYPES[tok[1]], None))
+            else:
+                raise ValueError
+        except (IndexError, KeyError, ValueError):
+            raise MeshReadError(name, f"cannot parse PLY header line {line!r}") from None
+    if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
+        raise MeshReadError(name, f"unknown PLY format {fmt!r}")
+    return fmt, elements, end.end()
+
+
+def _ply_ascii_element(tokens, pos, count, props, name, elem):
+    """Values of one element from the token stream: dict name -> (count, k) array or list of lists."""
+    if all(p[2] is None for p in props):
+        k = len(props)
+        block = tokens[pos:pos + count * k]
+        if len(block) < count * k:
+            raise MeshReadError(name, f"PLY data ends inside element {elem!r}")
+        arr = _floats(block, name, elem).reshape(count, k)
+        return {p[0]: arr[:, j] for j, p in enumerate(props)}, pos + count * k
+    # a single list of constant length 3 is the common face layout: check, then slice
+    if len(props) == 1 and tokens[pos:pos + 4 * count:4] == ["3"] * count:
+        block = tokens[pos:pos + 4 * count]
+        if len(block) == 4 * count:
+            arr = _floats(block, name, elem).reshape(count, 4)
+            return {props[0][0]: arr[:, 1:]}, pos + 4 * count
+    out = {p[0]: [] for p in props}
+    try:
+        for _ in range(count):
+            for pname, _, item in props:
+                if item is None:
+                    out[pname].append(float(tokens[pos]))
+                    pos += 1
+                else:
+                    n = int(float(tokens[pos]))
+                    out[pname].append([float(t) for t in tokens[pos + 1:pos + 1 + n]])
+                    if len(out[pname][-1]) != n:
+                        raise IndexError
+                    pos += 1 + n
+    except (IndexError, ValueError):
+        raise MeshReadError(name, f"cannot parse PLY element {elem!r} near token {pos}") from None
+    return out, pos
+
+
+def _ply_binary_element(data, pos, count, props, name, elem, endian):
+    fields = []
+    for pname, t, item in props:
+        if item is None:
+            fields.append((pname, endian + t))
+        else:  # first guess: every list has 3 entries (triangles)
+            fields += [(pname + "#count", endian + t), (pname, endian + item, (3,))]
+    dtype = np.dtype(fields)
+    if pos + count * dtype.itemsize <= len(data):
+        arr = np.frombuffer(data, dtype=dtype, count=count, offset=pos)
+        if all(item is None or np.all(arr[pname + "#count"] == 3) for pname, _, item in props):
+            return {p[0]: arr[p[0]] for p in props}, pos + count * dtype.itemsize
+    if all(item is None for _, _, item in props):
+        raise MeshReadError(name, f"PLY data ends inside element {elem!r}")
+    out = {p[0]: [] for p in props}
+    try:
+        for _ in range(count):
+            for pname, t, item in props:
+                code = endian + _STRUCT_CODES[t]
+                if item is None:
+                    out[pname].append(struct.unpack_from(code, data, pos)[0])
+                    pos += struct.calcsize(code)
+                else:
+                    n = int(struct.unpack_from(code, data, pos)[0])
+                    pos += struct.calcsize(code)
+                    fmt = f"{endian}{n}{_STRUCT_CODES[item]}"
+                    out[pname].append(list(struct.unpack_from(fmt, data, pos)))
+                    pos += struct.calcsize(fmt)
+    except struct.error:
+        raise MeshReadError(name, f"PLY data ends inside element {elem!r} (byte {pos})") from None
+    return out, pos
+
+
+def _read_ply(data: bytes, name: str):
+    fmt, elements, pos = _ply_header(data, name)
+    endian = "<" if fmt == "binary_little_endian" else ">"
+    tokens = _decode(data[pos:]).split() if fmt == "ascii" else None
+    if tokens is not None:
+        pos = 0
+    found = {}
+    for elem, count, props in elements:
+        if tokens is not None:
+            values, pos = _ply_ascii_element(tokens, pos, count, props, name, elem)
+        else:
+            values, pos = _ply_binary_element(data, pos, count, props, name, elem, endian)
+        found[elem] = values
+        if "vertex" in found and "face" in found:
+            break
+    vert, face = found.get("vertex", {}), found.get("face", {})
+    if not all(c in vert for c in "xyz"):
+        raise MeshReadError(name, "PLY file has no vertex element with x, y, z")
+    V = np.column_stack([np.asarray(vert[c], dtype=np.float64) for c in "xyz"])
+    lists = [face[k] for k in ("vertex_indices", "vertex_index") if k in face]
+    if not lists:
+        if not face:
+            return V, np.zeros((0, 3), dtype=np.int64)
+        raise MeshReadError(name, "PLY face element has no vertex_indices list")
+    faces = lists[0]
+    if isinstance(faces, list):
+        _check_polygon_sizes(np.array([len(f) for f in faces], dtype=np.int64), name)
+        faces = np.array(faces, dtype=np.float64).reshape(-1, 3)
+    raw = np.asarray(faces)
+    F = raw.astype(np.int64)
+    if raw.dtype.kind == "f" and np.any(F != raw):
+        raise MeshReadError(name, "PLY face indices are not integers")
+    _check_range(F, F, len(V), name, base=0)
+    return V, F
+
+
+def _write_ply(fh, V, F):
+    header = (
+        "ply\nformat binary_little_endian 1.0\ncomment written by meshparam\n"
+        f"element vertex {len(V)}\nproperty double x\nproperty double y\nproperty double z\n"
+        f"element face {len(F)}\nproperty list uchar int vertex_indices\nend_header\n"
+    )
+    fh.write(header.encode("ascii"))
+    fh.write(np.ascontiguousarray(V, dtype="<f8").tobytes())
+    if F.size and F.max() > np.iinfo(np.int32).max:
+        raise MeshParamError(f"PLY output holds int32 indices; got index {F.max()}")
+    rec = np.empty(len(F), dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    rec["n"] = 3
+    rec["i"] = F
+    fh.write(rec.tobytes())
+
+
+# --------------------------------------------------------------------------------------------------
+# STL (facets carry their own corners: rows are rebuilt by merging exactly coincident corners)
+# --------------------------------------------------------------------------------------------------
+_STL_FACET = np.dtype([("normal", "<f4", (3,)), ("corners", "<f4", (3, 3)), ("attr", "<u2")])
+_STL_VERTEX = re.compile(rb"^[ \t]*vertex[ \t]+(\S+)[ \t]+(\S+)[ \t]+(\S+)", re.IGNORECASE | re.MULTILINE)
+_STL_FACETS = re.compile(rb"^[ \t]*facet\b", re.IGNORECASE | re.MULTILINE)
+
+
+def _read_stl(data: bytes, name: str):
+    if len(data) >= 84:
+        (count,) = struct.unpack_from("<I", data, 80)
+        binary = len(data) == 84 + count * _STL_FACET.itemsize
+    else:
+        binary = False
+    if binary:
+        corners = np.frombuffer(data, dtype=_STL_FACET, count=count, offset=84)["corners"]
+        P = corners.reshape(-1, 3).astype(np.float64)
+    elif data.lstrip()[:5].lower() == b"solid":
+        vertices = _STL_VERTEX.findall(data)
+        n_facets = len(_STL_FACETS.findall(data))
+        if len(vertices) != 3 * n_facets:
+            raise MeshValidationError(
+                name, "non_triangle_faces",
+                f"{n_facets} facets hold {len(vertices)} vertices, expected 3 per facet",
+            )
+        P = _floats([[t.decode("ascii", "replace") for t in v] for v in vertices], name, "vertex")
+        P = P.reshape(-1, 3)
+    else:
+        raise MeshReadError(name, f"not an STL file: {len(data)} bytes, neither ascii 'solid' nor binary")
+    return _merge_coincident(P)
+
+
+def _merge_coincident(P: np.ndarray):
+    """Merge exactly equal rows of ``P`` (corners of consecutive triangles), first appearance first."""
+    if len(P) == 0:
+        return P.reshape(0, 3), np.zeros((0, 3), dtype=np.int64)
+    P = P + 0.0  # -0.0 -> 0.0, so both signs of zero merge
+    _, first, inverse = np.unique(P, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return P[first[order]], rank[inverse.ravel()].reshape(-1, 3)
+
+
+def _write_stl(fh, V, F):
+    rec = np.zeros(len(F), dtype=_STL_FACET)
+    corners = V[F]
+    normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    norm = np.linalg.norm(normals, axis=1, keepdims=True)
+    rec["normal"] = np.divide(normals, norm, out=np.zeros_like(normals), where=norm > 0)
+    rec["corners"] = corners
+    fh.write(b"binary STL written by meshparam".ljust(80, b" "))
+    fh.write(struct.pack("<I", len(F)))
+    fh.write(rec.tobytes())
+
+
+_READERS = {".obj": _read_obj, ".off": _read_off, ".ply": _read_ply, ".stl": _read_stl}
+_WRITERS = {".obj": _write_obj, ".off": _write_off, ".ply": _write_ply, ".stl": _write_stl}

@@ -1,0 +1,1 @@
+"""The parameterization algorithms of the paper (CEM, SEM) and their result objects."""

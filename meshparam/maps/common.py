@@ -1,0 +1,44 @@
+"""Shared preparation of the sphere maps: validation, normalisation, orientation."""
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import MeshValidationError, NumericalError
+from ..geometry import normalize_surface, signed_volume
+
+
+def prepare_surface(V, F, *, validate: bool, name: str):
+    """Validate (optionally), copy and normalise a surface; return ``(V, F, Vn, orientation)``.
+
+    ``orientation`` is +1 when the faces point outward (positive enclosed volume), -1 otherwise.
+    """
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F)
+    if V.ndim != 2 or V.shape[1] != 3:
+        raise MeshValidationError(name, "bad_shape", f"V must have shape (n, 3), got {V.shape}")
+    if F.ndim != 2 or F.shape[1] != 3:
+        raise MeshValidationError(name, "non_triangle_faces", f"F must have shape (m, 3), got {F.shape}")
+    if not np.issubdtype(F.dtype, np.integer):
+        raise MeshValidationError(name, "bad_dtype", f"F must hold integers, got {F.dtype}")
+    F = F.astype(np.int64)
+    if validate:
+        from ..validation import validate_surface
+
+        validate_surface(V, F, name=name)
+    Vn, _, _ = normalize_surface(V, F)
+    orientation = 1.0 if signed_volume(V, F) >= 0 else -1.0
+    return V, F, Vn, orientation
+
+
+def orient_like_source(U: np.ndarray, F: np.ndarray, orientation: float):
+    """Reflect ``U`` (z -> -z) if its orientation differs from the source's; return (U, flipped)."""
+    if signed_volume(U, F) * orientation < 0:
+        U = U * np.array([1.0, 1.0, -1.0])
+        return U, True
+    return U, False
+
+
+def check_finite(U: np.ndarray, what: str):
+    """Raise :class:`NumericalError` if ``U`` has non-finite entries."""
+    if not np.all(np.isfinite(U)):
+        raise NumericalError(f"{what}: non-finite coordinates in the map")

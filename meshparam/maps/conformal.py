@@ -1,0 +1,179 @@
+"""CEM: spherical conformal map of a genus-0 closed triangle mesh (Alg. 4.1 and 4.2)."""
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from ..bijectivity import folded_faces, repair_sphere_folds
+from ..geometry import face_areas
+from ..laplacian import LaplacianPattern, cotangent_corner_weights
+from ..solvers import DirichletSolver, SolverName
+from .common import check_finite, orient_like_source, prepare_surface
+from .mobius import mobius_balance
+from .result import MapResult
+from .stereographic import inverse_stereographic, inversion
+
+log = logging.getLogger(__name__)
+
+
+def most_regular_face(V: np.ndarray, F: np.ndarray) -> int:
+    """Index of the face whose edge lengths deviate least from their mean (Alg. 4.1, step 2)."""
+    e = np.stack([np.linalg.norm(V[F[:, (k + 1) % 3]] - V[F[:, k]], axis=1) for k in range(3)], axis=1)
+    dev = np.linalg.norm(e - e.mean(axis=1, keepdims=True), axis=1) / e.mean(axis=1)
+    return int(np.argmin(dev))
+
+
+def _delta_boundary(V: np.ndarray, face: np.ndarray) -> np.ndarray:
+    """Boundary values ``h_B`` of eq. (4.6) for the face ``[v_a, v_b, v_c]``."""
+    va, vb, vc = V[face[0]], V[face[1]], V[face[2]]
+    ab = vb - va
+    lab = np.linalg.norm(ab)
+    alpha = np.dot(vc - va, ab) / lab**2
+    height = np.linalg.norm(vc - (va + alpha * ab))
+    return np.array([-1.0 / lab + 1j * (1 - alpha) / height,
+                     1.0 / lab + 1j * alpha / height,
+                     0.0 - 1j / height])
+
+
+def dirichlet_energy(data_pattern, data: np.ndarray, U: np.ndarray) -> float:
+    """``E_D(f) = 1/2 trace(f^T L_D f)`` (eq. 4.1)."""
+    L = data_pattern.matrix(data)
+    return 0.5 * float(np.einsum("ij,ij->", U, L @ U))
+
+
+def cem_iterations(Vn, F, pattern, solver, L_data, *, max_iterations, tolerance, radius, history):
+    """Run Alg. 4.1 then the iteration (4.4) of Alg. 4.2; return the sphere map and its h."""
+    n = Vn.shape[0]
+    face = F[most_regular_face(Vn, F)]
+    fixed = np.zeros(n, dtype=bool)
+    fixed[face] = True
+    h = np.zeros(n, dtype=complex)
+    h[face] = _delta_boundary(Vn, face)
+    X = solver.solve(L_data, fixed, np.column_stack([h.real, h.imag]), what="CEM initial map (4.7)")
+    h = X[:, 0] + 1j * X[:, 1]
+    g = inverse_stereographic(h)
+    Eg = dirichlet_energy(pattern, L_data, g)
+    history.append(Eg)
+    for _ in range(max_iterations):
+        hi = inversion(h)
+        fixed = np.abs(hi) >= radius
+        X = solver.solve(L_data, fixed, np.column_stack([hi.real, hi.imag]), what="CEM iteration (4.4)")
+        hn = X[:, 0] + 1j * X[:, 1]
+        f = inverse_stereographic(hn)
+        Ef = dirichlet_energy(pattern, L_data, f)
+        if not np.isfinite(Ef) or Ef > Eg:
+            log.debug("CEM: energy rose (%.6g -> %.6g); step undone", Eg, Ef)
+            break
+        history.append(Ef)
+        h, g = hn, f
+        delta, Eg = Eg - Ef, Ef
+        if delta <= tolerance:
+            break
+    return g, h
+
+
+def conformal_core(V, F, Vn, orientation, *, max_iterations, tolerance, radius, mobius, solver, history, timings):
+    """CEM on an already validated and normalised surface; returns (U, pattern, dirichlet solver, flipped)."""
+    t = time.perf_counter()
+    pattern = LaplacianPattern(F, V.shape[0])
+    L_data = pattern.assemble_data(cotangent_corner_weights(Vn, F))
+    dsolver = DirichletSolver(pattern, solver=solver)
+    timings["laplacian"] = time.perf_counter() - t
+    t = time.perf_counter()
+    U, _ = cem_iterations(Vn, F, pattern, dsolver, L_data, max_iterations=max_iterations,
+                          tolerance=tolerance, radius=radius, history=history)
+    check_finite(U, "CEM")
+    timings["cem"] = time.perf_counter() - t
+    if mobius:
+        t = time.perf_counter()
+        U = mobius_balance(U, F, face_areas(Vn, F))
+        timings["mobius"] = time.perf_counter() - t
+    U, flipped = orient_like_source(U, F, orientation)
+    return U, pattern, dsolver, flipped
+
+
+def spherical_conformal_map(V, F, *, max_iterations: int = 5, tolerance: float = 1e-6, radius: float = 1.5,
+                            mobius: bool = True, repair: bool = True, solver: SolverName = "auto",
+                            validate: bool = True, name: str = "mesh", return_result: bool = False):
+    """Spherical conformal map of a genus-0 closed triangle mesh (CEM, Alg. 4.1 and 4.2).
+
+    Parameters
+    ----------
+    V : (n, 3) float array
+        Vertex positions.
+    F : (m, 3) int array
+        Triangles of a closed, connected, genus-0, consistently oriented manifold.
+    max_iterations : int
+        Iterations of (4.4) after the initial map of Alg. 4.1 (the paper uses 5).
+    tolerance : float
+        Stop when the Dirichlet energy (4.1) decreases by less than this (``epsilon``).
+        The surface is first scaled to area 4 pi, so the tolerance has no units.
+    radius : float
+        ``r`` of Alg. 4.2: after the inversion, vertices with ``|h| < r`` are re-solved.
+        The paper uses 1.2; 1.5 gave lower angle distortion on our meshes.
+    mobius : bool
+        Apply the Möbius normalisation of :mod:`meshparam.maps.mobius` at the end (keeps
+        conformality, lowers the discrete distortion).
+    repair : bool
+        Unfold any folded face with :func:`meshparam.bijectivity.repair_sphere_folds`.
+    solver : {"auto", "cholmod", "scipy"}
+        Sparse solver backend.
+    validate : bool
+        Check the mesh first (:func:`meshparam.validation.validate_surface`).
+    name : str
+        Mesh name used in error messages.
+    return_result : bool
+        Return a :class:`MapResult` (with energies, timings, metrics) instead of ``U``.
+
+    Returns
+    -------
+    U : (n, 3) float array, or MapResult
+        Image on the unit sphere, same rows as ``V``, orientation of ``F`` preserved.
+
+    Raises
+    ------
+    MeshValidationError
+        The mesh is not a valid genus-0 closed surface.
+    NumericalError
+        A solve was singular or non-finite.
+
+    Notes
+    -----
+    Alg. 4.1 solves (4.7) with the boundary values (4.6) on the most regular face; the
+    iteration (4.4) then alternates the inversion ``z -> 1/conj(z)`` with Dirichlet solves
+    of the cotangent Laplacian (4.2), whose symbolic factorization is computed once.
+    A step that raises the energy is undone. The inversion is a reflection of the sphere,
+    so the orientation is fixed once at the end, relative to the input's.
+
+    Examples
+    --------
+    >>> import numpy as np, igl
+    >>> from meshparam import spherical_conformal_map
+    >>> V, F = igl.read_triangle_mesh("spot.obj")      # doctest: +SKIP
+    >>> U = spherical_conformal_map(V, F)              # doctest: +SKIP
+    >>> np.allclose(np.linalg.norm(U, axis=1), 1)      # doctest: +SKIP
+    True
+    """
+    t0 = time.perf_counter()
+    V, F, Vn, orientation = prepare_surface(V, F, validate=validate, name=name)
+    timings = {"prepare": time.perf_counter() - t0}
+    history = []
+    U, _, _, flipped = conformal_core(V, F, Vn, orientation, max_iterations=max_iterations, tolerance=tolerance,
+                                      radius=radius, mobius=mobius, solver=solver, history=history,
+                                      timings=timings)
+    repaired = 0
+    if repair and folded_faces(U, F, orientation=orientation).size:
+        t = time.perf_counter()
+        U, repaired = repair_sphere_folds(Vn, F, U, orientation=orientation)
+        timings["repair"] = time.perf_counter() - t
+    timings["total"] = time.perf_counter() - t0
+    if not return_result:
+        return U
+    from ..metrics import sphere_distortion
+
+    res = MapResult(U=U, method="conformal", energy_history=history, iterations=len(history) - 1,
+                    timings=timings, repaired_faces=repaired, orientation_flipped=flipped)
+    res.metrics = sphere_distortion(V, F, U)
+    return res

@@ -1,0 +1,154 @@
+"""SEM: spherical equiareal (area-preserving) map, started from CEM (Alg. 4.3), refined."""
+from __future__ import annotations
+
+import logging
+import time
+from typing import Literal
+
+import numpy as np
+
+from ..bijectivity import folded_faces, repair_sphere_folds
+from ..geometry import face_areas
+from ..laplacian import stretch_corner_weights
+from ..solvers import SolverName
+from .area_newton import fold_count, normalized_stretch_energy, refine_equiareal
+from .common import check_finite, orient_like_source, prepare_surface
+from .conformal import conformal_core
+from .result import MapResult
+from .stereographic import inverse_stereographic, inversion, stereographic
+
+log = logging.getLogger(__name__)
+
+
+def sem_iterations(Vn, F, pattern, dsolver, U, *, orientation, max_iterations, tolerance, radius,
+                   stop_on_fold, history):
+    """The fixed-point iteration (4.10) of Alg. 4.3 from the sphere map ``U``.
+
+    Each iteration builds the stretch Laplacian (4.9) of the current image, inverts the
+    stereographic coordinates, and re-solves the vertices with ``|h| < r``. A step whose
+    normalised stretch energy rises is undone and ends the loop; with ``stop_on_fold`` a
+    step that folds a face is undone too. Returns the map (orientation of ``U``) and the
+    number of accepted iterations.
+    """
+    s = face_areas(Vn, F)
+    h = stereographic(U)
+    E = normalized_stretch_energy(U, F, s)
+    parity = 1.0
+    accepted = 0
+    for _ in range(max_iterations):
+        data = pattern.assemble_data(stretch_corner_weights(Vn, F, U))
+        hi = inversion(h)
+        fixed = np.abs(hi) >= radius
+        X = dsolver.solve(data, fixed, np.column_stack([hi.real, hi.imag]), what="SEM iteration (4.10)")
+        hn = X[:, 0] + 1j * X[:, 1]
+        Un = inverse_stereographic(hn)
+        En = normalized_stretch_energy(Un, F, s)
+        if not np.isfinite(En) or En > E:
+            log.debug("SEM: energy rose (%.8g -> %.8g); step undone", E, En)
+            break
+        if stop_on_fold and fold_count(Un, F, -parity * orientation) > 0:
+            log.debug("SEM: step folds faces; step undone")
+            break
+        parity = -parity
+        delta = E - En
+        h, U, E = hn, Un, En
+        accepted += 1
+        history.append(E)
+        if delta <= tolerance:
+            break
+    if parity < 0:  # an odd number of inversions: reflect back to the input's side
+        U = U * np.array([1.0, 1.0, -1.0])
+    return U, accepted
+
+
+def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] = "refined",
+                                  sem_iterations_max: int = 6, max_iterations: int = 10,
+                                  tolerance: float = 1e-6, radius: float = 1.2, regularization: float = 1e-2,
+                                  repair: bool = True, solver: SolverName = "auto", validate: bool = True,
+                                  name: str = "mesh", return_result: bool = False):
+    """Spherical equiareal map of a genus-0 closed triangle mesh (SEM, Alg. 4.3, refined).
+
+    Parameters
+    ----------
+    V : (n, 3) float array
+    F : (m, 3) int array
+        Closed, connected, genus-0, consistently oriented manifold triangle mesh.
+    method : {"refined", "paper"}
+        ``"paper"``: Alg. 4.3 as published (iterate (4.10) until the stretch energy
+        decreases by less than ``tolerance``, at most ``max_iterations`` times), then the
+        bijectivity repair of App. B.2. ``"refined"`` (default): at most
+        ``sem_iterations_max`` fold-free iterations of (4.10), then the Gauss-Newton
+        refinement of :mod:`meshparam.maps.area_newton` (at most ``max_iterations`` steps),
+        which measures the area ratios on the sphere itself and never folds a face.
+    sem_iterations_max : int
+        Warm-up iterations of (4.10) for ``"refined"``.
+    max_iterations : int
+        Gauss-Newton steps (``"refined"``) or SEM iterations (``"paper"``).
+    tolerance : float
+        Energy decrease that stops the SEM iteration (``epsilon`` of Alg. 4.3).
+    radius : float
+        ``r`` of Alg. 4.3 (1.2 in the paper).
+    regularization : float
+        Smoothing weight of the Gauss-Newton step.
+    repair, solver, validate, name, return_result
+        As in :func:`meshparam.spherical_conformal_map`.
+
+    Returns
+    -------
+    U : (n, 3) float array, or MapResult
+
+    Notes
+    -----
+    The stretch energy (4.8) of a sphere map is ``E_S(f) = sum_t |f(t)|^2 / |t|``; with
+    ``|S|`` and ``|f(S)|`` it is scaled to ``E = |S| E_S / |f(S)|^2 >= 1``, with equality
+    exactly for equiareal maps, so ``E - 1`` is the area-weighted variance of the area
+    ratios. The paper's iteration (4.10) stalls at a biased fixed point; the refinement
+    removes the bias (see :mod:`meshparam.maps.area_newton`).
+    """
+    if method not in ("refined", "paper"):
+        raise ValueError(f"method must be 'refined' or 'paper', got {method!r}")
+    t0 = time.perf_counter()
+    V, F, Vn, orientation = prepare_surface(V, F, validate=validate, name=name)
+    timings = {"prepare": time.perf_counter() - t0}
+    cem_history = []
+    U, pattern, dsolver, _ = conformal_core(V, F, Vn, orientation, max_iterations=5, tolerance=1e-6, radius=1.5,
+                                            mobius=True, solver=solver, history=cem_history, timings=timings)
+    repaired = 0
+    history = [normalized_stretch_energy(U, F, face_areas(Vn, F))]
+    t = time.perf_counter()
+    if method == "paper":
+        U, n_sem = sem_iterations(Vn, F, pattern, dsolver, U, orientation=orientation,
+                                  max_iterations=max_iterations, tolerance=tolerance, radius=radius,
+                                  stop_on_fold=False, history=history)
+        timings["sem"] = time.perf_counter() - t
+        n_gn = 0
+    else:
+        if folded_faces(U, F, orientation=orientation).size:
+            U, repaired = repair_sphere_folds(Vn, F, U, orientation=orientation)
+        U, n_sem = sem_iterations(Vn, F, pattern, dsolver, U, orientation=orientation,
+                                  max_iterations=sem_iterations_max, tolerance=tolerance, radius=radius,
+                                  stop_on_fold=True, history=history)
+        timings["sem"] = time.perf_counter() - t
+        t = time.perf_counter()
+        U, n_gn = refine_equiareal(U, F, face_areas(Vn, F), pattern, orientation=orientation,
+                                   max_iterations=max_iterations, regularization=regularization,
+                                   history=history)
+        timings["gauss_newton"] = time.perf_counter() - t
+    check_finite(U, "SEM")
+    U, flipped = orient_like_source(U, F, orientation)
+    if repair and folded_faces(U, F, orientation=orientation).size:
+        t = time.perf_counter()
+        U, rep = repair_sphere_folds(Vn, F, U, orientation=orientation)
+        repaired += rep
+        timings["repair"] = time.perf_counter() - t
+    timings["total"] = time.perf_counter() - t0
+    if not return_result:
+        return U
+    from ..metrics import sphere_distortion
+
+    res = MapResult(U=U, method=f"equiareal-{method}", energy_history=history, iterations=n_sem + n_gn,
+                    timings=timings, repaired_faces=repaired, orientation_flipped=flipped,
+                    info={"sem_iterations": n_sem, "gauss_newton_iterations": n_gn,
+                          "cem_iterations": len(cem_history) - 1})
+    res.metrics = sphere_distortion(V, F, U)
+    return res

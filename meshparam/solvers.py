@@ -1,0 +1,131 @@
+"""Sparse SPD solves with a reused symbolic analysis.
+
+Every solve in CEM, SEM and VSEM has the form ``A[I, I] x_I = -A[I, B] x_B`` for a
+Laplacian ``A`` on a *fixed* sparsity pattern and an index set ``B`` that may change
+between iterations. Instead of slicing (a new pattern each time), we keep the full
+pattern and overwrite the rows and columns of ``B`` with those of the identity, so that
+one symbolic analysis (fill-reducing ordering) serves every iteration and only the
+numeric factorization is redone.
+
+Backends: CHOLMOD through scikit-sparse (``"cholmod"``, the default when installed) and
+SciPy's SuperLU on the sliced interior block (``"scipy"``, always available, slower).
+"""
+from __future__ import annotations
+
+import logging
+from typing import Literal
+
+import numpy as np
+import scipy.sparse.linalg as spla
+
+from .errors import BackendUnavailableError, NumericalError
+
+log = logging.getLogger(__name__)
+
+SolverName = Literal["auto", "cholmod", "scipy"]
+
+
+def cholmod_available() -> bool:
+    """True when scikit-sparse's CHOLMOD binding imports."""
+    try:
+        import sksparse.cholmod  # noqa: F401
+    except Exception:  # pragma: no cover - depends on the install
+        return False
+    return True
+
+
+def resolve_solver(solver: SolverName) -> str:
+    """Map ``"auto"`` to the best installed backend; reject an unavailable explicit choice."""
+    if solver == "auto":
+        return "cholmod" if cholmod_available() else "scipy"
+    if solver == "cholmod" and not cholmod_available():
+        raise BackendUnavailableError(
+            "solver 'cholmod' requested but scikit-sparse is not installed: "
+            "apt-get install libsuitesparse-dev && pip install scikit-sparse==0.4.16")
+    if solver not in ("cholmod", "scipy"):
+        raise ValueError(f"solver must be 'auto', 'cholmod' or 'scipy', got {solver!r}")
+    return solver
+
+
+class DirichletSolver:
+    """Solve ``A[I, I] x_I = -A[I, B] x_B`` repeatedly on one sparsity pattern.
+
+    Parameters
+    ----------
+    pattern : LaplacianPattern
+        The pattern the matrices live on (rows, cols, diagonal positions).
+    solver : {"auto", "cholmod", "scipy"}
+        Backend, see module docstring.
+    """
+
+    def __init__(self, pattern, *, solver: SolverName = "auto"):
+        self.pattern = pattern
+        self.backend = resolve_solver(solver)
+        self._symbolic = None
+        self.factorizations = 0
+
+    def solve(self, data: np.ndarray, fixed: np.ndarray, x: np.ndarray, *, rhs: np.ndarray | None = None,
+              what: str = "Laplacian") -> np.ndarray:
+        """Return ``x`` with its free rows (``~fixed``) replaced by the Dirichlet solution.
+
+        Parameters
+        ----------
+        data : (nnz,) float array
+            Values of ``A`` on ``pattern``.
+        fixed : (n,) bool array
+            The set ``B``; rows where ``fixed`` is False are solved for.
+        x : (n,) or (n, k) float array
+            Values on ``B`` (other rows ignored).
+        rhs : (n,) or (n, k) float array, optional
+            Extra right-hand side ``b`` on the free rows: solves ``A_II x_I = b_I - A_IB x_B``.
+
+        Raises
+        ------
+        NumericalError
+            The interior block is singular or the solution is not finite.
+        """
+        P = self.pattern
+        fixed = np.asarray(fixed, dtype=bool)
+        x = np.array(x, dtype=float, copy=True)
+        squeeze = x.ndim == 1
+        if squeeze:
+            x = x[:, None]
+        free = ~fixed
+        if not free.any():
+            return x[:, 0] if squeeze else x
+        xb = np.where(fixed[:, None], x, 0.0)
+        A_full = P.matrix(data)
+        rhs_full = -(A_full @ xb)
+        if rhs is not None:
+            rhs_full = rhs_full + (rhs[:, None] if rhs.ndim == 1 else rhs)
+        rhs = rhs_full
+        if self.backend == "cholmod":
+            from sksparse.cholmod import CholmodError, analyze
+
+            d = np.array(data, dtype=float, copy=True)
+            touch = fixed[P.row] | fixed[P.col]
+            d[touch] = 0.0
+            d[P.diag_pos[fixed]] = 1.0
+            rhs[fixed] = x[fixed]
+            A = P.matrix(d)
+            try:
+                if self._symbolic is None:
+                    self._symbolic = analyze(A, mode="supernodal", ordering_method="amd")
+                self._symbolic.cholesky_inplace(A)
+                sol = self._symbolic(rhs)
+            except CholmodError as exc:
+                raise NumericalError(f"{what}: interior block is not positive definite ({exc})") from exc
+        else:
+            idx = np.flatnonzero(free)
+            A_II = A_full[idx][:, idx].tocsc()
+            try:
+                lu = spla.splu(A_II)
+                sol = np.array(x, copy=True)
+                sol[idx] = lu.solve(rhs[idx])
+            except RuntimeError as exc:
+                raise NumericalError(f"{what}: interior block is singular ({exc})") from exc
+        self.factorizations += 1
+        if not np.all(np.isfinite(sol)):
+            raise NumericalError(f"{what}: solve returned non-finite values")
+        out = np.where(fixed[:, None], x, sol)
+        return out[:, 0] if squeeze else out

@@ -1,0 +1,355 @@
+"""Validation of the input of the sphere maps: a closed, connected, genus-0 triangle manifold.
+
+:func:`validate_surface` runs before any numerics (STYLE.md rule 2). It checks every defect at once,
+with vectorised NumPy and :mod:`scipy.sparse.csgraph`, and raises a single
+:class:`~meshparam.errors.MeshValidationError` that leads with the most fundamental defect and lists
+the others. :func:`check_surface` returns the same list without raising (for repair filters).
+
+Defect names, most fundamental first (:data:`DEFECTS`): ``empty``, ``non_finite``,
+``index_out_of_range``, ``non_triangle_faces``, ``degenerate_faces``, ``duplicate_faces``,
+``non_manifold_edge``, ``open_boundary``, ``non_manifold_vertex``, ``inconsistent_orientation``,
+``components``, ``unreferenced_vertices``, ``genus``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from .errors import MeshParamError, MeshValidationError
+from .geometry import corner_angles, face_normals_unnormalized, signed_volume
+
+__all__ = ["DEFECTS", "SurfaceInfo", "check_surface", "validate_surface"]
+
+DEFECTS = (
+    "empty",
+    "non_finite",
+    "index_out_of_range",
+    "non_triangle_faces",
+    "degenerate_faces",
+    "duplicate_faces",
+    "non_manifold_edge",
+    "open_boundary",
+    "non_manifold_vertex",
+    "inconsistent_orientation",
+    "components",
+    "unreferenced_vertices",
+    "genus",
+)
+
+#: A face is degenerate when its area is at most this fraction of the mean face area, or when twice
+#: its area is at most this fraction of its longest edge squared (numerically collinear corners).
+DEGENERATE_AREA_RTOL = 1e-14
+
+
+@dataclass(frozen=True)
+class SurfaceInfo:
+    """Figures of a valid surface, as measured by :func:`validate_surface`.
+
+    Attributes
+    ----------
+    n_vertices, n_faces, n_edges : int
+    euler_characteristic : int
+        ``V - E + F``.
+    genus : int
+        ``(2 - chi) / 2`` (always 0 for an accepted surface).
+    components : int
+        Connected components (always 1 for an accepted surface).
+    orientation : int
+        +1 when the faces point outward (positive signed volume), -1 when inward.
+    signed_volume : float
+        Enclosed volume, positive for outward faces.
+    min_angle_deg : float
+        Smallest corner angle in degrees (slivers make cotangent weights explode).
+    area : float
+        Total surface area.
+    """
+
+    n_vertices: int
+    n_faces: int
+    n_edges: int
+    euler_characteristic: int
+    genus: int
+    components: int
+    orientation: int
+    signed_volume: float
+    min_angle_deg: float
+    area: float
+
+
+def validate_surface(V, F, *, name: str = "mesh") -> SurfaceInfo:
+    """Accept a closed, connected, genus-0 triangle manifold, or raise naming every defect.
+
+    Parameters
+    ----------
+    V : (n, 3) float array
+        Vertex positions.
+    F : (m, 3) int array
+        Triangles, 0-based. Every vertex must be used by a face (a free vertex has no image).
+    name : str
+        Name of the mesh in messages (e.g. the file name).
+
+    Returns
+    -------
+    SurfaceInfo
+        Sizes, Euler characteristic, orientation (+1 outward, -1 inward), signed volume, minimum
+        corner angle and area.
+
+    Raises
+    ------
+    MeshValidationError
+        When any defect of :data:`DEFECTS` is found. ``err.defect`` and ``err.detail`` describe the
+        most fundamental one, ``err.defects`` lists every ``(defect, detail)`` pair, and the message
+        reads like ``"bad.obj: open_boundary: 5 boundary loops (312 boundary edges); also:
+        unreferenced_vertices: 1113 vertices referenced by no face (first: vertex 12)"``.
+    MeshParamError
+        When ``V`` is not a numeric ``(n, 3)`` array or ``F`` does not hold integers.
+
+    Notes
+    -----
+    An edge is inconsistently oriented when two of its faces traverse it in the same direction (for
+    an interior edge: both faces; the same test flags duplicated faces on non-manifold edges).
+    Checks that a defect makes meaningless are skipped: nothing past ``index_out_of_range`` or a
+    malformed ``F``; the genus only on a closed, connected, edge- and vertex-manifold, consistently
+    oriented mesh without degenerate or duplicate faces, where ``genus = (2 - chi) / 2``.
+    The orientation comes from the sign of the signed volume; inward orientation is not a defect.
+
+    Examples
+    --------
+    >>> V = [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]]
+    >>> F = [[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]]
+    >>> info = validate_surface(V, F)
+    >>> info.genus, info.orientation, info.n_edges
+    (0, 1, 12)
+    """
+    defects, topology = _inspect(V, F)
+    if defects:
+        raise MeshValidationError(name, defects[0][0], defects[0][1], defects=defects)
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F).astype(np.int64, copy=False)
+    volume = signed_volume(V - V.mean(axis=0), F)
+    normals = face_normals_unnormalized(V, F)
+    return SurfaceInfo(
+        n_vertices=len(V),
+        n_faces=len(F),
+        n_edges=topology["n_edges"],
+        euler_characteristic=topology["chi"],
+        genus=topology["genus"],
+        components=1,
+        orientation=1 if volume >= 0 else -1,
+        signed_volume=volume,
+        min_angle_deg=float(np.degrees(corner_angles(V, F).min())),
+        area=float(0.5 * np.linalg.norm(normals, axis=1).sum()),
+    )
+
+
+def check_surface(V, F, *, name: str = "mesh") -> list[tuple[str, str]]:
+    """Every defect of the surface as ``(defect, detail)`` pairs, most fundamental first; no raise.
+
+    Parameters
+    ----------
+    V : (n, 3) float array
+    F : (m, 3) int array
+    name : str
+        Unused in the details (kept for symmetry with :func:`validate_surface`).
+
+    Returns
+    -------
+    list of (str, str)
+        Empty for a valid surface. Defect names are those of :data:`DEFECTS`.
+
+    Raises
+    ------
+    MeshParamError
+        When ``V`` is not a numeric ``(n, 3)`` array or ``F`` does not hold integers.
+    """
+    return _inspect(V, F)[0]
+
+
+# --------------------------------------------------------------------------------------------------
+def _plural(k: int, one: str, many: str | None = None) -> str:
+    return f"{k} {one if k == 1 else (many or one + 's')}"
+
+
+def _verb(k: int, one: str, many: str) -> str:
+    return one if k == 1 else many
+
+
+def _coerce(V, F):
+    V = np.asarray(V)
+    F = np.asarray(F)
+    if V.dtype.kind not in "fiub":
+        raise MeshParamError(f"V must be a numeric (n, 3) array, got dtype {V.dtype}")
+    V = V.astype(np.float64, copy=False)
+    if V.size and (V.ndim != 2 or V.shape[1] != 3):
+        raise MeshParamError(f"V must have shape (n, 3), got {V.shape}")
+    if F.size and F.dtype.kind not in "iu":
+        if F.dtype.kind != "f" or not np.all(np.isfinite(F)) or np.any(F != np.round(F)):
+            raise MeshParamError(f"F must hold integer vertex indices, got dtype {F.dtype}")
+    return V.reshape(-1, 3), F
+
+
+def _inspect(V, F):
+    """(sorted defect list, topology figures) of a surface."""
+    V, F = _coerce(V, F)
+    n = len(V)
+    if n == 0 or F.size == 0:
+        return [("empty", f"{n} vertices and {F.shape[0] if F.ndim else 0} faces")], None
+    defects = []
+    finite = np.isfinite(V).all(axis=1)
+    if not finite.all():
+        bad = np.flatnonzero(~finite)
+        defects.append(("non_finite", f"{_plural(bad.size, 'vertex', 'vertices')} "
+                        f"{_verb(bad.size, 'has', 'have')} non-finite coordinates (first: vertex {bad[0]})"))
+    if F.ndim != 2 or F.shape[1] != 3:
+        defects.append(("non_triangle_faces", f"F has shape {F.shape}, expected (m, 3) triangles"))
+        return _sorted(defects), None
+    F = F.astype(np.int64, copy=False)
+    out = (F < 0) | (F >= n)
+    if out.any():
+        rows = np.flatnonzero(out.any(axis=1))
+        f0 = int(rows[0])
+        defects.append(("index_out_of_range",
+                        f"{_plural(rows.size, 'face')} {_verb(rows.size, 'refers', 'refer')} to vertices outside [0, {n - 1}] (first: face {f0} "
+                        f"has index {int(F[f0][out[f0]][0])}; indices span [{F.min()}, {F.max()}])"))
+        return _sorted(defects), None
+
+    repeated = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 2] == F[:, 0])
+    defects += _degenerate(V, F, finite, repeated)
+    face_id = np.flatnonzero(~repeated)  # repeated-index faces have no edge structure: leave them out
+    Ft = F[face_id]
+    defects += _duplicates(Ft, face_id)
+    topo = _edge_topology(Ft, face_id, n)
+    defects += topo.pop("defects")
+
+    labels_count, comp_detail = _components(F, n)
+    if labels_count > 1:
+        defects.append(("components", comp_detail))
+    used = np.bincount(F.ravel(), minlength=n) > 0
+    if not used.all():
+        free = np.flatnonzero(~used)
+        defects.append(("unreferenced_vertices", f"{_plural(free.size, 'vertex', 'vertices')} referenced by "
+                        f"no face (first: vertex {free[0]})"))
+
+    chi = int(used.sum()) - topo["n_edges"] + len(Ft)
+    topo["chi"] = chi
+    topo["genus"] = None
+    blockers = {"degenerate_faces", "duplicate_faces", "non_manifold_edge", "open_boundary",
+                "non_manifold_vertex", "inconsistent_orientation", "components"}
+    if not blockers & {d for d, _ in defects} and not repeated.any():
+        genus = (2 - chi) // 2
+        topo["genus"] = genus
+        if genus != 0:
+            defects.append(("genus", f"genus {genus}, expected 0 (Euler characteristic {chi})"))
+    return _sorted(defects), topo
+
+
+def _sorted(defects):
+    return sorted(defects, key=lambda d: DEFECTS.index(d[0]))
+
+
+def _degenerate(V, F, finite, repeated):
+    zero = np.zeros(len(F), dtype=bool)
+    ok = finite[F].all(axis=1) & ~repeated
+    if ok.any():
+        P = V[F[ok]]
+        twice_area = np.linalg.norm(np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]), axis=1)
+        longest2 = np.max([((P[:, (k + 1) % 3] - P[:, k]) ** 2).sum(axis=1) for k in range(3)], axis=0)
+        zero[ok] = (twice_area <= DEGENERATE_AREA_RTOL * twice_area.mean()) | (
+            twice_area <= DEGENERATE_AREA_RTOL * longest2)
+    bad = np.flatnonzero(zero | repeated)
+    if not bad.size:
+        return []
+    f0 = int(bad[0])
+    why = "a repeated vertex" if repeated[f0] else "zero area"
+    return [("degenerate_faces", f"{_plural(bad.size, 'face')} with zero area or a repeated vertex "
+             f"({int(repeated.sum())} with a repeated vertex; first: face {f0} {tuple(F[f0].tolist())}, {why})")]
+
+
+def _duplicates(Ft, face_id):
+    S = np.sort(Ft, axis=1)
+    order = np.lexsort((S[:, 2], S[:, 1], S[:, 0]))
+    Ss = S[order]
+    same = np.r_[False, (Ss[1:] == Ss[:-1]).all(axis=1)]
+    if not same.any():
+        return []
+    group_first = order[~same][np.cumsum(~same) - 1]  # first face (smallest index) of each sorted row's group
+    dup_pos = np.flatnonzero(same)
+    later = order[dup_pos]
+    k = int(np.argmin(later))
+    return [("duplicate_faces", f"{_plural(dup_pos.size, 'face')} {_verb(dup_pos.size, 'repeats', 'repeat')} the vertex set of an earlier face "
+             f"(first: face {face_id[later[k]]} repeats face {face_id[group_first[dup_pos[k]]]}, vertices "
+             f"{tuple(S[later[k]].tolist())})")]
+
+
+def _edge_topology(Ft, face_id, n):
+    """Edge counts and the defects that follow from them (half-edge h = 3 f + k: F[f, k] -> F[f, k+1])."""
+    m = len(Ft)
+    tail = Ft.ravel()
+    head = Ft[:, [1, 2, 0]].ravel()
+    lo, hi = np.minimum(tail, head), np.maximum(tail, head)
+    keys, edge_of, counts = np.unique(lo * n + hi, return_inverse=True, return_counts=True)
+    edge_of = edge_of.ravel()
+    elo, ehi = keys // n, keys % n
+    defects = []
+
+    over = np.flatnonzero(counts > 2)
+    if over.size:
+        e = over[0]
+        most = f"; at most {counts.max()} faces on an edge" if over.size > 1 else ""
+        defects.append(("non_manifold_edge", f"{_plural(over.size, 'edge')} shared by more than 2 faces (first: "
+                        f"edge ({elo[e]}, {ehi[e]}) shared by {counts[e]} faces{most})"))
+    border = np.flatnonzero(counts == 1)
+    if border.size:
+        g = sp.coo_matrix((np.ones(border.size), (elo[border], ehi[border])), shape=(n, n))
+        _, lab = connected_components(g, directed=False)
+        loops = np.unique(lab[np.r_[elo[border], ehi[border]]]).size
+        defects.append(("open_boundary", f"{_plural(loops, 'boundary loop')} ({_plural(border.size, 'boundary edge')})"))
+
+    by_edge = np.argsort(edge_of, kind="stable")  # half-edges grouped by edge
+    forward = tail < head
+    n_forward = np.bincount(edge_of, weights=forward, minlength=keys.size).astype(np.int64)
+    twisted = np.flatnonzero((n_forward > 1) | (counts - n_forward > 1))
+    if twisted.size:
+        e = twisted[0]
+        start = int(np.cumsum(counts)[e] - counts[e])
+        group = by_edge[start:start + counts[e]]
+        same = group[forward[group] == (n_forward[e] > 1)][:2]
+        f1, f2 = face_id[same // 3]
+        defects.append(("inconsistent_orientation", f"{_plural(twisted.size, 'edge')} traversed in the same "
+                        f"direction by two faces (first: edge ({elo[e]}, {ehi[e]}), faces {f1} and {f2})"))
+
+    # Fans: corners (3 f + k, at vertex F[f, k]) are linked across every edge they share with the next
+    # face of the same edge; a vertex whose corners fall into several components is pinched.
+    corner_next = (np.arange(3 * m) // 3) * 3 + (np.arange(3 * m) % 3 + 1) % 3
+    at_lo = np.where(tail < head, np.arange(3 * m), corner_next)
+    at_hi = np.where(tail < head, corner_next, np.arange(3 * m))
+    a, b = by_edge[:-1], by_edge[1:]
+    link = edge_of[a] == edge_of[b]
+    a, b = a[link], b[link]
+    rows = np.r_[at_lo[a], at_hi[a]]
+    cols = np.r_[at_lo[b], at_hi[b]]
+    g = sp.coo_matrix((np.ones(rows.size), (rows, cols)), shape=(3 * m, 3 * m))
+    n_fans, fan = connected_components(g, directed=False)
+    pairs = np.unique(tail * n_fans + fan)
+    fans = np.bincount(pairs // n_fans, minlength=n)
+    pinched = np.flatnonzero(fans > 1)
+    if pinched.size:
+        v = pinched[0]
+        defects.append(("non_manifold_vertex", f"{_plural(pinched.size, 'pinched vertex', 'pinched vertices')} "
+                        f"whose faces form more than one fan (first: vertex {v}, {fans[v]} fans)"))
+    return {"defects": defects, "n_edges": int(keys.size)}
+
+
+def _components(F, n):
+    g = sp.coo_matrix((np.ones(F.size), (F.ravel(), F[:, [1, 2, 0]].ravel())), shape=(n, n))
+    _, lab = connected_components(g, directed=False)
+    face_lab = lab[F[:, 0]]
+    _, sizes = np.unique(face_lab, return_counts=True)
+    if sizes.size <= 1:
+        return sizes.size, ""
+    top = sorted(sizes.tolist(), reverse=True)
+    shown = ", ".join(map(str, top[:5])) + (", ..." if len(top) > 5 else "")
+    return sizes.size, f"{sizes.size} connected components, expected 1 (faces per component: {shown})"
