@@ -112,9 +112,8 @@ def repair_sphere_folds(V: np.ndarray, F: np.ndarray, U: np.ndarray, *, orientat
         A_II = A[I][:, I].tocsc()
         rhs = -(A[I][:, B] @ np.column_stack([h[B].real, h[B].imag]))
         sol = spla.splu(A_II).solve(rhs)
-        hn = h.copy()
-        hn[I] = sol[:, 0] + 1j * sol[:, 1]
-        Un = inverse_stereographic(hn) @ R
+        Un = U.copy()  # only the free vertices move; the others keep their exact values
+        Un[I] = inverse_stereographic(sol[:, 0] + 1j * sol[:, 1]) @ R
         new_folded = folded_faces(Un, F, orientation=orientation)
         if new_folded.size < best:
             U, folded, best = Un, new_folded, new_folded.size

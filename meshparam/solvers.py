@@ -127,5 +127,14 @@ class DirichletSolver:
         self.factorizations += 1
         if not np.all(np.isfinite(sol)):
             raise NumericalError(f"{what}: solve returned non-finite values")
+        # a (near-)singular interior block can pass the factorization with tiny pivots:
+        # the residual of the solve is the reliable test
+        sol0 = np.where(fixed[:, None], 0.0, sol)
+        b_free = rhs_full[free]
+        resid = np.abs((A_full @ sol0)[free] - b_free).max()
+        scale = np.abs(b_free).max() + 1e-12 * np.abs(A_full.diagonal()).max() * np.abs(sol0).max()
+        if resid > 1e-6 * max(scale, 1e-300):
+            raise NumericalError(f"{what}: interior block is singular or ill-conditioned "
+                                 f"(relative residual {resid / max(scale, 1e-300):.1e})")
         out = np.where(fixed[:, None], x, sol)
         return out[:, 0] if squeeze else out

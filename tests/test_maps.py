@@ -1,0 +1,144 @@
+"""CEM and SEM: analytic cases, invariances, contracts (radius, rows, orientation, folds)."""
+import numpy as np
+import pytest
+
+import meshparam as mp
+from meshparam.bijectivity import folded_faces
+from meshparam.geometry import signed_volume
+from meshparam.metrics import sphere_distortion
+
+from conftest import icosphere, load
+
+
+def _best_rotation(A, B):
+    """Orthogonal R (det +1) minimising |A R - B|."""
+    U, _, Vt = np.linalg.svd(A.T @ B)
+    D = np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))])
+    return U @ D @ Vt
+
+
+def _ellipsoid(a=1.0, b=1.5, c=2.0, level=3):
+    V, F = icosphere(level)
+    return V * np.array([a, b, c]), F
+
+
+def test_icosphere_maps_to_itself_conformal(ico3):
+    V, F = ico3
+    res = mp.spherical_conformal_map(V, F, return_result=True)
+    R = _best_rotation(V, res.U)
+    assert np.abs(V @ R - res.U).max() < 5e-3
+    m = res.metrics
+    assert m["angle_distortion_mean_deg"] < 0.1
+    assert m["area_ratio_sd"] < 5e-3
+    assert m["folded_faces"] == 0
+
+
+def test_icosphere_maps_to_itself_equiareal(ico3):
+    V, F = ico3
+    res = mp.spherical_area_preserving_map(V, F, return_result=True)
+    R = _best_rotation(V, res.U)
+    assert np.abs(V @ R - res.U).max() < 5e-3
+    assert res.metrics["area_ratio_sd"] < 1e-3
+    assert res.metrics["folded_faces"] == 0
+
+
+def test_ellipsoid_converges_under_refinement():
+    # a smooth ellipsoid has an exact conformal and an exact equiareal sphere map: the
+    # discrete distortion must shrink as the mesh is refined
+    c3, c4 = (mp.spherical_conformal_map(*_ellipsoid(level=lv), return_result=True).metrics for lv in (3, 4))
+    e3, e4 = (mp.spherical_area_preserving_map(*_ellipsoid(level=lv), return_result=True).metrics for lv in (3, 4))
+    assert c4["angle_distortion_mean_deg"] < 0.6 * c3["angle_distortion_mean_deg"]
+    assert c4["angle_distortion_mean_deg"] < 0.7
+    assert e4["area_ratio_sd"] < 0.6 * e3["area_ratio_sd"] and e4["area_ratio_sd"] < 2e-3
+    assert c4["folded_faces"] == 0 and e4["folded_faces"] == 0
+    # the equiareal map trades angles for areas
+    assert e4["area_ratio_sd"] < 0.05 * c4["area_ratio_sd"]
+    assert e4["angle_distortion_mean_deg"] > c4["angle_distortion_mean_deg"]
+
+
+@pytest.mark.parametrize("fn", [mp.spherical_conformal_map, mp.spherical_area_preserving_map])
+def test_rigid_motion_and_scale_do_not_change_distortion(fn):
+    V, F = load("spot.obj")
+    th = 0.7
+    R = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
+    R = R @ np.array([[1, 0, 0], [0, np.cos(1.1), -np.sin(1.1)], [0, np.sin(1.1), np.cos(1.1)]])
+    V2 = 37.0 * V @ R.T + np.array([5.0, -2.0, 100.0])
+    m1 = fn(V, F, return_result=True).metrics
+    m2 = fn(V2, F, return_result=True).metrics
+    for key in ("angle_distortion_mean_deg", "area_ratio_sd", "area_distortion"):
+        assert np.isclose(m1[key], m2[key], rtol=1e-3, atol=1e-6), key
+
+
+@pytest.mark.parametrize("fn", [mp.spherical_conformal_map, mp.spherical_area_preserving_map])
+def test_contract_radius_rows_orientation_input_untouched(fn):
+    V, F = load("knight_1k.off")
+    V0, F0 = V.copy(), F.copy()
+    U = fn(V, F)
+    assert U.shape == V.shape
+    assert np.abs(np.linalg.norm(U, axis=1) - 1).max() < 1e-9
+    assert signed_volume(U, F) > 0
+    assert folded_faces(U, F).size == 0
+    assert np.array_equal(V, V0) and np.array_equal(F, F0)
+
+
+def test_inward_oriented_input_keeps_its_orientation():
+    V, F = load("spot.obj")
+    Fi = F[:, ::-1].copy()  # every face flipped: a consistently inward-facing mesh
+    U = mp.spherical_conformal_map(V, Fi)
+    assert signed_volume(U, Fi) < 0
+    assert folded_faces(U, Fi, orientation=-1.0).size == 0
+
+
+def test_paper_sem_is_worse_than_refined():
+    V, F = load("spot.obj")
+    paper = mp.spherical_area_preserving_map(V, F, method="paper", max_iterations=20, return_result=True)
+    refined = mp.spherical_area_preserving_map(V, F, return_result=True)
+    assert refined.metrics["area_ratio_sd"] < 0.5 * paper.metrics["area_ratio_sd"]
+    assert refined.metrics["folded_faces"] == 0
+    # the energy history of the refined map decreases
+    h = np.array(refined.energy_history)
+    assert np.all(np.diff(h) <= 1e-12)
+
+
+def test_cem_energy_decreases_and_result_report():
+    V, F = load("bunny_7k.off")
+    res = mp.spherical_conformal_map(V, F, return_result=True)
+    h = np.array(res.energy_history)
+    assert np.all(np.diff(h) <= 0)
+    # the Dirichlet energy of a map to the unit sphere is at least its area, < 4 pi
+    assert h[-1] > 4 * np.pi * 0.95
+    rep = res.report()
+    assert rep["method"] == "conformal" and rep["metrics"]["folded_faces"] == 0
+    assert "total" in rep["timings_s"]
+
+
+def test_metrics_identity_is_zero():
+    V, F = icosphere(2)
+    m = sphere_distortion(V, F, V)
+    assert m["angle_distortion_mean_deg"] == 0 and m["area_distortion"] < 1e-15
+    assert np.isclose(m["area_ratio_mean"], 1) and m["area_ratio_sd"] < 1e-12
+
+
+FAST = ["knight_1k.off", "bumpy_sphere_2k.off", "spot.obj", "bunny_7k.off", "fandisk.obj"]
+SLOW = ["max_planck_18k.obj", "david_head_21k.obj", "brain_25k.obj", "bimba_50k.obj",
+        "bulldog_100k.obj", "lion_100k.obj"]
+
+
+def _check_clean(name):
+    V, F = load(name)
+    for fn in (mp.spherical_conformal_map, mp.spherical_area_preserving_map):
+        U = fn(V, F, name=name)
+        assert np.abs(np.linalg.norm(U, axis=1) - 1).max() < 1e-9
+        assert folded_faces(U, F).size == 0, (name, fn.__name__)
+        assert signed_volume(U, F) > 0
+
+
+@pytest.mark.parametrize("name", FAST)
+def test_clean_meshes_no_folds(name):
+    _check_clean(name)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", SLOW)
+def test_clean_meshes_no_folds_large(name):
+    _check_clean(name)
