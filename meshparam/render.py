@@ -80,9 +80,9 @@ def render_sphere_map(V, F, U, path, *, title: str | None = None, max_faces: int
 
     Notes
     -----
-    The camera looks along the area-weighted principal axis of least spread of the surface (so the
-    widest silhouette shows), tilted by about 25 degrees, with the middle axis up; the sphere is
-    drawn from the same camera. ``log2 r`` is drawn on a symmetric diverging scale (red: the face's
+    The camera keeps the world's +y axis up (the usual convention of OBJ and PLY models) and looks
+    along the horizontal direction of least area-weighted spread (so the widest silhouette shows),
+    turned by 30 degrees and tilted by 20; the sphere is drawn from the same camera. ``log2 r`` is drawn on a symmetric diverging scale (red: the face's
     image is larger than its share of the area, blue: smaller), clipped at the 98th percentile of
     ``|log2 r|`` of each map.
 
@@ -95,7 +95,6 @@ def render_sphere_map(V, F, U, path, *, title: str | None = None, max_faces: int
     if path.suffix.lower() != ".png":
         raise MeshParamError(f"{path.name}: a picture must be a .png file, got extension {path.suffix!r}")
     try:
-        import matplotlib  # noqa: F401
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
     except ImportError:
@@ -119,7 +118,7 @@ def render_sphere_map(V, F, U, path, *, title: str | None = None, max_faces: int
     rows = len(maps)
     fig = Figure(figsize=(13, 4.3 * rows + 0.5), dpi=dpi)
     FigureCanvasAgg(fig)
-    top = 1.0 - 0.55 / (4.3 * rows + 0.5)
+    top = 1.0 - 0.8 / (4.3 * rows + 0.5)
     grid = fig.add_gridspec(rows, 5, width_ratios=[1.0, 1.0, 0.035, 0.38, 1.05], left=0.02, right=0.98,
                             top=top, bottom=0.1 / rows, wspace=0.08, hspace=0.3)
     subsampled = 0
@@ -184,16 +183,21 @@ def _area_centroid(V: np.ndarray, F: np.ndarray) -> np.ndarray:
 
 
 def _camera(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Rotation whose rows are the screen's right, up and toward-the-viewer directions."""
+    """Rotation whose rows are the screen's right, up and toward-the-viewer directions.
+
+    Up is the world's +y (the usual convention of OBJ and PLY models); the camera looks along the
+    horizontal direction in which the surface is thinnest (widest silhouette), then tilts down a bit.
+    """
     a = face_areas(V, F)
     C = V[F].mean(axis=1) - _area_centroid(V, F)
-    cov = (C * a[:, None]).T @ C
-    _, vecs = np.linalg.eigh(cov)  # ascending spread: least, middle, largest
-    depth, up, right = vecs[:, 0], vecs[:, 1], vecs[:, 2]
-    if up[np.argmax(np.abs(up))] < 0:  # keep the dominant world axis of "up" pointing up
-        up = -up
+    horizontal = C[:, [0, 2]]
+    cov = (horizontal * a[:, None]).T @ horizontal
+    _, vecs = np.linalg.eigh(cov)  # ascending spread
+    dx, dz = vecs[:, 0]
+    depth = np.array([dx, 0.0, dz])
     if depth[np.argmax(np.abs(depth))] < 0:
         depth = -depth
+    up = np.array([0.0, 1.0, 0.0])
     right = np.cross(up, depth)
     base = np.vstack([right, up, depth])
     tilt = _rotation(np.array([1.0, 0.0, 0.0]), np.radians(20)) @ _rotation(np.array([0.0, 1.0, 0.0]),

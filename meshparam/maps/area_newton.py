@@ -26,7 +26,9 @@ import logging
 import numpy as np
 import scipy.sparse as sp
 
+from ..errors import NumericalError
 from ..laplacian import LaplacianPattern, cotangent_corner_weights
+from ..solvers import SolverName, resolve_solver
 
 log = logging.getLogger(__name__)
 
@@ -79,11 +81,12 @@ class SphereAreaGaussNewton:
     """
 
     def __init__(self, F: np.ndarray, pattern: LaplacianPattern, source_areas: np.ndarray, *,
-                 regularization: float = 1e-2):
+                 regularization: float = 1e-2, solver: SolverName = "auto"):
         self.F = F
         self.P = pattern
         self.s = source_areas
         self.mu = regularization
+        self.clip = 0.5
         n = pattern.n
         self._pairs = pattern.face_pair_positions().reshape(len(F), 9)
         # pattern is symmetric, so its CSC arrays are also the CSR arrays of the BSR matrix
@@ -93,11 +96,17 @@ class SphereAreaGaussNewton:
         self._perm = (probe.data - 1.0).astype(np.int64)
         self._indices = probe.indices
         self._indptr = probe.indptr
+        self.backend = resolve_solver(solver)
+        self._symbolic = None
         self._factor = None
-        self._eye = np.eye(2)
 
     def direction(self, U: np.ndarray) -> np.ndarray:
-        """Gauss-Newton displacement (n, 3), tangent to the sphere at each vertex."""
+        """Gauss-Newton displacement (n, 3), tangent to the sphere at each vertex.
+
+        The numeric factorization is redone every call on the fixed symbolic analysis.
+        (Reusing an old factorization, as a frozen-Hessian step or as a CG preconditioner,
+        was measured: it cost more iterations than it saved.)
+        """
         F, s, P = self.F, self.s, self.P
         n = P.n
         p = [U[F[:, k]] for k in range(3)]
@@ -118,6 +127,12 @@ class SphereAreaGaussNewton:
         b = b / a[:, None, None]
         w = s / s.sum()
         # 2x2 blocks b_a b_b^T / s for the 9 vertex pairs of every face
+        # clipped residual: far from the optimum the linear model of log(a) is poor, so no
+        # step aims at more than a factor e^0.5 change of a face area (a trust region)
+        rhs2 = b * (w * np.clip(logr, -self.clip, self.clip))[:, None, None]
+        rhs = np.empty(2 * n)
+        rhs[0::2] = -np.bincount(F.ravel(), weights=rhs2[:, :, 0].ravel(), minlength=n)
+        rhs[1::2] = -np.bincount(F.ravel(), weights=rhs2[:, :, 1].ravel(), minlength=n)
         # the BSR view reads the CSC pattern transposed, so each 2x2 block is stored transposed
         blocks = np.einsum("fap,fbq->fabqp", b, b * w[:, None, None]).reshape(len(F), 9, 4)
         data = np.empty((P.nnz, 4))
@@ -131,23 +146,29 @@ class SphereAreaGaussNewton:
         data[P.diag_pos, 0] += 1e-12 * scale
         data[P.diag_pos, 3] += 1e-12 * scale
         H = sp.csc_matrix((data.ravel()[self._perm], self._indices, self._indptr), shape=(2 * n, 2 * n))
-        rhs2 = b * (w * logr)[:, None, None]
-        rhs = np.empty(2 * n)
-        rhs[0::2] = -np.bincount(F.ravel(), weights=rhs2[:, :, 0].ravel(), minlength=n)
-        rhs[1::2] = -np.bincount(F.ravel(), weights=rhs2[:, :, 1].ravel(), minlength=n)
         y = self._solve(H, rhs)
-        return T1 * y[0::2, None] + T2 * y[1::2, None]
+        D = T1 * y[0::2, None] + T2 * y[1::2, None]
+        return D - np.einsum("ij,ij->i", D, U)[:, None] * U
 
     def _solve(self, H, rhs):
-        try:
-            from sksparse.cholmod import analyze
-        except Exception:  # pragma: no cover - SciPy fallback
+        if self.backend == "cholmod":
+            from sksparse.cholmod import CholmodError, analyze
+
+            try:
+                if self._symbolic is None:
+                    self._symbolic = analyze(H, mode="supernodal", ordering_method="amd")
+                self._symbolic.cholesky_inplace(H)
+            except CholmodError as exc:
+                raise NumericalError(f"area Gauss-Newton: system not positive definite ({exc})") from exc
+            self._factor = self._symbolic
+        else:
             import scipy.sparse.linalg as spla
-            return spla.spsolve(H, rhs)
-        if self._factor is None:
-            self._factor = analyze(H, mode="supernodal", ordering_method="amd")
-        self._factor.cholesky_inplace(H)
-        return self._factor(rhs)
+
+            self._factor = spla.splu(H.tocsc()).solve
+        y = self._factor(rhs)
+        if not np.all(np.isfinite(y)):
+            raise NumericalError("area Gauss-Newton: non-finite step")
+        return y
 
 
 def _dets(U: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -155,15 +176,22 @@ def _dets(U: np.ndarray, F: np.ndarray) -> np.ndarray:
     return np.einsum("ij,ij->i", U[F[:, 0]], np.cross(U[F[:, 1]], U[F[:, 2]]))
 
 
+def vertex_face_incidence(F: np.ndarray, n: int) -> sp.csr_matrix:
+    """Sparse (n, m) incidence of vertices in faces."""
+    m = F.shape[0]
+    return sp.csr_matrix((np.ones(3 * m), (F.ravel(), np.repeat(np.arange(m), 3))), shape=(n, m))
+
+
 def fold_free_step(U: np.ndarray, D: np.ndarray, F: np.ndarray, orientation: float, *, halvings: int = 10,
-                   max_rounds: int = 200):
+                   max_rounds: int = 400, incidence: sp.csr_matrix | None = None):
     """Damp the displacement ``D`` locally until ``U + D`` folds no face that ``U`` did not fold.
 
     The fold test of App. B.1 is ``det(p0, p1, p2) <= 0`` (``n . c = det``), and it does not
     change when each vertex is rescaled onto the sphere, so only the end point matters.
     Vertices of faces that would fold get their displacement halved, ``halvings`` times,
     then set to zero; zeroing spreads until nothing folds (at worst ``D = 0``, which is
-    fold-free when ``U`` is).
+    fold-free when ``U`` is). After the first full test only the faces around changed
+    vertices are re-tested.
 
     Returns
     -------
@@ -172,53 +200,74 @@ def fold_free_step(U: np.ndarray, D: np.ndarray, F: np.ndarray, orientation: flo
     ok : bool
         Whether it folds nothing new.
     """
+    if incidence is None:
+        incidence = vertex_face_incidence(F, U.shape[0])
     ok0 = orientation * _dets(U, F) > 0
     D = D.copy()
+    X = U + D
+    bad = np.flatnonzero(ok0 & ~(orientation * _dets(X, F) > 0))
     for rnd in range(max_rounds):
-        bad = ok0 & ~(orientation * _dets(U + D, F) > 0)
-        if not bad.any():
+        if bad.size == 0:
             return D, True
         vb = np.unique(F[bad].ravel())
         if rnd < halvings:
             D[vb] *= 0.5
         else:
             D[vb] = 0.0
-    return D, False
+        X[vb] = U[vb] + D[vb]
+        cand = np.unique(incidence[vb].indices)
+        Fc = F[cand]
+        dc = np.einsum("ij,ij->i", X[Fc[:, 0]], np.cross(X[Fc[:, 1]], X[Fc[:, 2]]))
+        bad = cand[ok0[cand] & ~(orientation * dc > 0)]
+    return D, bad.size == 0
 
 
 def refine_equiareal(U: np.ndarray, F: np.ndarray, source_areas: np.ndarray, pattern: LaplacianPattern, *,
                      orientation: float, max_iterations: int = 8, rel_tolerance: float = 0.02,
-                     regularization: float = 1e-2, history: list | None = None, progress=None):
+                     area_tolerance: float = 0.0, adapt_regularization: bool = False,
+                     regularization: float = 1e-2, solver: SolverName = "auto",
+                     history: list | None = None, progress=None):
     """Gauss-Newton refinement (module docstring); returns the refined map and the iterations done.
 
     Each step is first damped locally so that it folds no face (:func:`fold_free_step`),
-    then shortened globally until the normalised stretch energy decreases. A fold-free
-    start therefore stays fold-free.
+    then shortened globally until the log-area energy (:func:`log_area_energy`) decreases.
+    A fold-free start therefore stays fold-free. Stops after ``max_iterations`` steps, when
+    a step gains less than ``rel_tolerance`` of the energy, or when the root-mean-square
+    log area ratio ``sqrt(E)`` falls below ``area_tolerance``.
     """
-    gn = SphereAreaGaussNewton(F, pattern, source_areas, regularization=regularization)
+    gn = SphereAreaGaussNewton(F, pattern, source_areas, regularization=regularization, solver=solver)
     E = log_area_energy(U, F, source_areas)
+    incidence = vertex_face_incidence(F, U.shape[0])
     folds0 = fold_count(U, F, orientation)
     done = 0
     for _ in range(max_iterations):
         D = gn.direction(U)
         accepted = None
         for lam in (1.0, 0.5, 0.25, 0.125, 0.0625):
-            Dl, _ = fold_free_step(U, lam * D, F, orientation)
+            Dl, _ = fold_free_step(U, lam * D, F, orientation, incidence=incidence)
             Un = U + Dl
             Un /= np.linalg.norm(Un, axis=1, keepdims=True)
             En = log_area_energy(Un, F, source_areas)
             if np.isfinite(En) and En < E and fold_count(Un, F, orientation) <= folds0:
-                accepted = (Un, En)
+                accepted = (Un, En, lam)
                 break
         if accepted is None:
             log.debug("area Gauss-Newton: no acceptable step; stopping")
             break
-        Un, En = accepted
+        Un, En, lam_ok = accepted
+        # Levenberg-Marquardt-style adaptation of the smoothing weight: full steps that
+        # work earn a weaker regularisation (faster local convergence), short ones a stronger
+        if adapt_regularization and lam_ok == 1.0:
+            gn.mu = max(gn.mu * 0.25, 1e-5)
+        elif adapt_regularization and lam_ok < 0.5:
+            gn.mu = min(gn.mu * 4.0, 1.0)
         gain = (E - En) / max(E, 1e-300)
         U, E = Un, En
         done += 1
         if history is not None:
             history.append(normalized_stretch_energy(U, F, source_areas))
+        if np.sqrt(E) <= area_tolerance:
+            break
         if progress is not None:
             progress(E)
         if gain < rel_tolerance:

@@ -62,7 +62,8 @@ def sem_iterations(Vn, F, pattern, dsolver, U, *, orientation, max_iterations, t
 
 
 def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] = "refined",
-                                  sem_iterations_max: int = 6, max_iterations: int = 10,
+                                  sem_iterations_max: int = 3, max_iterations: int = 10,
+                                  area_tolerance: float = 8e-3,
                                   tolerance: float = 1e-6, radius: float = 1.2, regularization: float = 1e-2,
                                   repair: bool = True, solver: SolverName = "auto", validate: bool = True,
                                   name: str = "mesh", return_result: bool = False):
@@ -84,6 +85,9 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
         Warm-up iterations of (4.10) for ``"refined"``.
     max_iterations : int
         Gauss-Newton steps (``"refined"``) or SEM iterations (``"paper"``).
+    area_tolerance : float
+        ``"refined"`` stops once the root-mean-square log area ratio is below this
+        (about the SD of the area ratio).
     tolerance : float
         Energy decrease that stops the SEM iteration (``epsilon`` of Alg. 4.3).
     radius : float
@@ -111,7 +115,9 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
     V, F, Vn, orientation = prepare_surface(V, F, validate=validate, name=name)
     timings = {"prepare": time.perf_counter() - t0}
     cem_history = []
-    U, pattern, dsolver, _ = conformal_core(V, F, Vn, orientation, max_iterations=5, tolerance=1e-6, radius=1.5,
+    # the conformal start only has to be fold-free and smooth: two iterations of (4.4) suffice
+    cem_its = 5 if method == "paper" else 2
+    U, pattern, dsolver, _ = conformal_core(V, F, Vn, orientation, max_iterations=cem_its, tolerance=1e-6, radius=1.5,
                                             mobius=True, solver=solver, history=cem_history, timings=timings)
     repaired = 0
     history = [normalized_stretch_energy(U, F, face_areas(Vn, F))]
@@ -132,7 +138,7 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
         t = time.perf_counter()
         U, n_gn = refine_equiareal(U, F, face_areas(Vn, F), pattern, orientation=orientation,
                                    max_iterations=max_iterations, regularization=regularization,
-                                   history=history)
+                                   area_tolerance=area_tolerance, solver=solver, history=history)
         timings["gauss_newton"] = time.perf_counter() - t
     check_finite(U, "SEM")
     U, flipped = orient_like_source(U, F, orientation)
