@@ -7,6 +7,7 @@ import time
 import numpy as np
 
 from ..bijectivity import folded_faces, repair_sphere_folds
+from ..errors import NumericalError
 from ..geometry import face_areas
 from ..laplacian import LaplacianPattern, cotangent_corner_weights
 from ..solvers import DirichletSolver, SolverName
@@ -16,6 +17,16 @@ from .result import MapResult
 from .stereographic import inverse_stereographic, inversion
 
 log = logging.getLogger(__name__)
+
+
+#: A sphere map whose chordal image area is below this fraction of 4 pi has collapsed
+#: (an inscribed polyhedron of even 20 faces covers 0.76 of it).
+COLLAPSE_FRACTION = 0.25
+
+
+def image_area(U: np.ndarray, F: np.ndarray) -> float:
+    """Total area of the chordal image triangles."""
+    return float(face_areas(U, F).sum())
 
 
 def most_regular_face(V: np.ndarray, F: np.ndarray) -> int:
@@ -54,6 +65,9 @@ def cem_iterations(Vn, F, pattern, solver, L_data, *, max_iterations, tolerance,
     X = solver.solve(L_data, fixed, np.column_stack([h.real, h.imag]), what="CEM initial map (4.7)")
     h = X[:, 0] + 1j * X[:, 1]
     g = inverse_stereographic(h)
+    if image_area(g, F) < COLLAPSE_FRACTION * 4 * np.pi:
+        raise NumericalError(f"CEM initial map (4.7) collapsed: its image covers {image_area(g, F):.3g} "
+                             f"of the sphere's 4 pi (the mesh is numerically degenerate)")
     Eg = dirichlet_energy(pattern, L_data, g)
     history.append(Eg)
     for _ in range(max_iterations):
@@ -63,6 +77,9 @@ def cem_iterations(Vn, F, pattern, solver, L_data, *, max_iterations, tolerance,
         hn = X[:, 0] + 1j * X[:, 1]
         f = inverse_stereographic(hn)
         Ef = dirichlet_energy(pattern, L_data, f)
+        if image_area(f, F) < COLLAPSE_FRACTION * 4 * np.pi:
+            log.debug("CEM: step collapses the image; step undone")
+            break
         if not np.isfinite(Ef) or Ef > Eg:
             log.debug("CEM: energy rose (%.6g -> %.6g); step undone", Eg, Ef)
             break
@@ -168,6 +185,10 @@ def spherical_conformal_map(V, F, *, max_iterations: int = 5, tolerance: float =
         t = time.perf_counter()
         U, repaired = repair_sphere_folds(Vn, F, U, orientation=orientation)
         timings["repair"] = time.perf_counter() - t
+        left = folded_faces(U, F, orientation=orientation).size
+        if left:
+            raise NumericalError(f"{name}: {left} folded faces remain after the bijectivity repair "
+                                 f"(of {repaired}); the conformal map is not bijective")
     timings["total"] = time.perf_counter() - t0
     if not return_result:
         return U

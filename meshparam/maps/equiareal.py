@@ -8,6 +8,7 @@ from typing import Literal
 import numpy as np
 
 from ..bijectivity import folded_faces, repair_sphere_folds
+from ..errors import NumericalError
 from ..geometry import face_areas
 from ..laplacian import stretch_corner_weights
 from ..solvers import SolverName
@@ -62,8 +63,8 @@ def sem_iterations(Vn, F, pattern, dsolver, U, *, orientation, max_iterations, t
 
 
 def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] = "refined",
-                                  sem_iterations_max: int = 3, max_iterations: int = 10,
-                                  area_tolerance: float = 8e-3,
+                                  cem_iterations: int = 2, sem_iterations_max: int = 3, max_iterations: int = 10,
+                                  area_tolerance: float = 0.012,
                                   tolerance: float = 1e-6, radius: float = 1.2, regularization: float = 1e-2,
                                   repair: bool = True, solver: SolverName = "auto", validate: bool = True,
                                   name: str = "mesh", return_result: bool = False):
@@ -81,6 +82,9 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
         ``sem_iterations_max`` fold-free iterations of (4.10), then the Gauss-Newton
         refinement of :mod:`meshparam.maps.area_newton` (at most ``max_iterations`` steps),
         which measures the area ratios on the sphere itself and never folds a face.
+    cem_iterations : int
+        Iterations of (4.4) for the conformal start of ``"refined"`` (it only has to be
+        fold-free and smooth; ``"paper"`` uses 5 as in the paper).
     sem_iterations_max : int
         Warm-up iterations of (4.10) for ``"refined"``.
     max_iterations : int
@@ -115,8 +119,7 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
     V, F, Vn, orientation = prepare_surface(V, F, validate=validate, name=name)
     timings = {"prepare": time.perf_counter() - t0}
     cem_history = []
-    # the conformal start only has to be fold-free and smooth: two iterations of (4.4) suffice
-    cem_its = 5 if method == "paper" else 2
+    cem_its = 5 if method == "paper" else cem_iterations
     U, pattern, dsolver, _ = conformal_core(V, F, Vn, orientation, max_iterations=cem_its, tolerance=1e-6, radius=1.5,
                                             mobius=True, solver=solver, history=cem_history, timings=timings)
     repaired = 0
@@ -131,6 +134,9 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
     else:
         if folded_faces(U, F, orientation=orientation).size:
             U, repaired = repair_sphere_folds(Vn, F, U, orientation=orientation)
+            if folded_faces(U, F, orientation=orientation).size:
+                raise NumericalError(f"{name}: the conformal start has folded faces that the repair "
+                                     f"could not remove")
         U, n_sem = sem_iterations(Vn, F, pattern, dsolver, U, orientation=orientation,
                                   max_iterations=sem_iterations_max, tolerance=tolerance, radius=radius,
                                   stop_on_fold=True, history=history)
@@ -147,6 +153,10 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
         U, rep = repair_sphere_folds(Vn, F, U, orientation=orientation)
         repaired += rep
         timings["repair"] = time.perf_counter() - t
+        left = folded_faces(U, F, orientation=orientation).size
+        if left:
+            raise NumericalError(f"{name}: {left} folded faces remain after the bijectivity repair "
+                                 f"(of {rep}); the equiareal map is not bijective")
     timings["total"] = time.perf_counter() - t0
     if not return_result:
         return U
