@@ -62,10 +62,12 @@ class DirichletSolver:
         self.pattern = pattern
         self.backend = resolve_solver(solver)
         self._symbolic = None
+        self._cache = {}
         self.factorizations = 0
+        self.solves = 0
 
     def solve(self, data: np.ndarray, fixed: np.ndarray, x: np.ndarray, *, rhs: np.ndarray | None = None,
-              what: str = "Laplacian") -> np.ndarray:
+              reuse=None, what: str = "Laplacian") -> np.ndarray:
         """Return ``x`` with its free rows (``~fixed``) replaced by the Dirichlet solution.
 
         Parameters
@@ -78,6 +80,9 @@ class DirichletSolver:
             Values on ``B`` (other rows ignored).
         rhs : (n,) or (n, k) float array, optional
             Extra right-hand side ``b`` on the free rows: solves ``A_II x_I = b_I - A_IB x_B``.
+        reuse : hashable, optional
+            Keep the numeric factorization under this key, and reuse it when the key comes
+            again. The caller guarantees that ``data`` and ``fixed`` are then the same.
 
         Raises
         ------
@@ -107,24 +112,36 @@ class DirichletSolver:
             d[touch] = 0.0
             d[P.diag_pos[fixed]] = 1.0
             rhs[fixed] = x[fixed]
-            A = P.matrix(d)
-            try:
-                if self._symbolic is None:
-                    self._symbolic = analyze(A, mode="supernodal", ordering_method="amd")
-                self._symbolic.cholesky_inplace(A)
-                sol = self._symbolic(rhs)
-            except CholmodError as exc:
-                raise NumericalError(f"{what}: interior block is not positive definite ({exc})") from exc
+            if reuse is not None and reuse in self._cache:
+                sol = self._cache[reuse](rhs)
+            else:
+                A = P.matrix(d)
+                try:
+                    if self._symbolic is None:
+                        self._symbolic = analyze(A, mode="supernodal", ordering_method="amd")
+                    self._symbolic.cholesky_inplace(A)
+                    sol = self._symbolic(rhs)
+                except CholmodError as exc:
+                    raise NumericalError(f"{what}: interior block is not positive definite ({exc})") from exc
+                self.factorizations += 1
+                if reuse is not None:
+                    self._cache[reuse] = self._symbolic.copy()
         else:
             idx = np.flatnonzero(free)
-            A_II = A_full[idx][:, idx].tocsc()
-            try:
-                lu = spla.splu(A_II)
-                sol = np.array(x, copy=True)
-                sol[idx] = lu.solve(rhs[idx])
-            except RuntimeError as exc:
-                raise NumericalError(f"{what}: interior block is singular ({exc})") from exc
-        self.factorizations += 1
+            if reuse is not None and reuse in self._cache:
+                lu = self._cache[reuse]
+            else:
+                A_II = A_full[idx][:, idx].tocsc()
+                try:
+                    lu = spla.splu(A_II)
+                except RuntimeError as exc:
+                    raise NumericalError(f"{what}: interior block is singular ({exc})") from exc
+                self.factorizations += 1
+                if reuse is not None:
+                    self._cache[reuse] = lu
+            sol = np.array(x, copy=True)
+            sol[idx] = lu.solve(rhs[idx])
+        self.solves += 1
         if not np.all(np.isfinite(sol)):
             raise NumericalError(f"{what}: solve returned non-finite values")
         # a (near-)singular interior block can pass the factorization with tiny pivots:

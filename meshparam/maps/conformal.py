@@ -70,10 +70,18 @@ def cem_iterations(Vn, F, pattern, solver, L_data, *, max_iterations, tolerance,
                              f"of the sphere's 4 pi (the mesh is numerically degenerate)")
     Eg = dirichlet_energy(pattern, L_data, g)
     history.append(Eg)
-    for _ in range(max_iterations):
+    # The index set B of (4.4) alternates between two regions (the inversion swaps the
+    # hemispheres) and settles after the first two iterations; L_D does not change. So the
+    # sets of iterations 1 and 2 are kept for all later odd and even iterations, and their
+    # two factorizations serve every later step, which is then a pair of triangular solves.
+    frozen = []
+    for k in range(max_iterations):
         hi = inversion(h)
-        fixed = np.abs(hi) >= radius
-        X = solver.solve(L_data, fixed, np.column_stack([hi.real, hi.imag]), what="CEM iteration (4.4)")
+        if k < 2:
+            frozen.append(np.abs(hi) >= radius)
+        fixed = frozen[k % 2]
+        X = solver.solve(L_data, fixed, np.column_stack([hi.real, hi.imag]), reuse=("cem", k % 2),
+                         what="CEM iteration (4.4)")
         hn = X[:, 0] + 1j * X[:, 1]
         f = inverse_stereographic(hn)
         Ef = dirichlet_energy(pattern, L_data, f)
