@@ -257,6 +257,13 @@ def refine_equiareal(U: np.ndarray, F: np.ndarray, source_areas: np.ndarray, pat
         Un, En, lam_ok = accepted
         # Levenberg-Marquardt-style adaptation of the smoothing weight: full steps that
         # work earn a weaker regularisation (faster local convergence), short ones a stronger
+        # trust region on the residual: full steps widen it (extreme compressions, log
+        # ratios of -20 on coarse models, then need few steps), short ones narrow it
+        widened = lam_ok == 1.0 and gn.clip < 8.0
+        if lam_ok == 1.0:
+            gn.clip = min(gn.clip * 2.0, 8.0)
+        elif lam_ok < 0.5:
+            gn.clip = max(gn.clip * 0.5, 0.125)
         if adapt_regularization and lam_ok == 1.0:
             gn.mu = max(gn.mu * 0.25, 1e-5)
         elif adapt_regularization and lam_ok < 0.5:
@@ -270,6 +277,6 @@ def refine_equiareal(U: np.ndarray, F: np.ndarray, source_areas: np.ndarray, pat
             break
         if progress is not None:
             progress(E)
-        if gain < rel_tolerance:
+        if gain < rel_tolerance and not widened:  # a step cut by the trust region does not count
             break
     return U, done

@@ -99,7 +99,9 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
     regularization : float
         Smoothing weight of the Gauss-Newton step.
     repair, solver, validate, name, return_result
-        As in :func:`meshparam.spherical_conformal_map`.
+        As in :func:`meshparam.spherical_conformal_map`. With ``method="paper"`` folds that
+        the repair cannot remove are reported (a warning, and ``metrics["folded_faces"]``)
+        rather than raised: that variant exists to show the published algorithm's result.
 
     Returns
     -------
@@ -154,7 +156,12 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
         repaired += rep
         timings["repair"] = time.perf_counter() - t
         left = folded_faces(U, F, orientation=orientation).size
-        if left:
+        if left and method == "paper":
+            # the published algorithm is kept runnable to show what it does: its folds are
+            # reported (metrics, log), not hidden
+            log.warning("%s: Alg. 4.3 as published leaves %d folded faces after the repair of App. B.2",
+                        name, left)
+        elif left:
             raise NumericalError(f"{name}: {left} folded faces remain after the bijectivity repair "
                                  f"(of {rep}); the equiareal map is not bijective")
     timings["total"] = time.perf_counter() - t0
