@@ -19,9 +19,12 @@ from .stereographic import inverse_stereographic, inversion
 log = logging.getLogger(__name__)
 
 
-#: A sphere map whose chordal image area is below this fraction of 4 pi has collapsed
-#: (an inscribed polyhedron of even 20 faces covers 0.76 of it).
-COLLAPSE_FRACTION = 0.25
+#: A sphere map whose chordal image area is below this fraction of 4 pi has collapsed. (The
+#: initial map of Alg. 4.1 may legitimately cover little: a few large chordal triangles.)
+COLLAPSE_FRACTION = 1e-3
+#: A CEM step that shrinks the chordal image area below this fraction of the previous one is a
+#: collapse (seen on a sphere-like input with faces of area 1e-13), and is undone.
+STEP_COLLAPSE_FRACTION = 0.25
 
 
 def image_area(U: np.ndarray, F: np.ndarray) -> float:
@@ -78,14 +81,17 @@ def cem_iterations(Vn, F, pattern, solver, L_data, *, max_iterations, tolerance,
     for k in range(max_iterations):
         hi = inversion(h)
         if k < 2:
-            frozen.append(np.abs(hi) >= radius)
+            fx = np.abs(hi) >= radius
+            if fx.sum() < 3:  # everything inside the radius: keep the three outermost points fixed
+                fx[np.argsort(np.abs(hi))[-3:]] = True
+            frozen.append(fx)
         fixed = frozen[k % 2]
         X = solver.solve(L_data, fixed, np.column_stack([hi.real, hi.imag]), reuse=("cem", k % 2),
                          what="CEM iteration (4.4)")
         hn = X[:, 0] + 1j * X[:, 1]
         f = inverse_stereographic(hn)
         Ef = dirichlet_energy(pattern, L_data, f)
-        if image_area(f, F) < COLLAPSE_FRACTION * 4 * np.pi:
+        if image_area(f, F) < STEP_COLLAPSE_FRACTION * image_area(g, F):
             log.debug("CEM: step collapses the image; step undone")
             break
         if not np.isfinite(Ef) or Ef > Eg:
@@ -99,11 +105,19 @@ def cem_iterations(Vn, F, pattern, solver, L_data, *, max_iterations, tolerance,
     return g, h
 
 
-def conformal_core(V, F, Vn, orientation, *, max_iterations, tolerance, radius, mobius, solver, history, timings):
-    """CEM on an already validated and normalised surface; returns (U, pattern, dirichlet solver, flipped)."""
+def conformal_core(V, F, Vn, orientation, *, max_iterations, tolerance, radius, mobius, solver, history, timings,
+                   weights="cotangent", pattern=None):
+    """CEM on an already validated and normalised surface; returns (U, pattern, dirichlet solver, flipped).
+
+    ``weights="uniform"`` replaces the cotangent weights by 1 on every edge: the initial map of
+    Alg. 4.1 is then a convex combination (Tutte) map, bijective in exact arithmetic and far less
+    compressive on long protrusions, where the conformal factor underflows (an octopus's
+    tentacles reach chordal areas of 1e-22 and fold numerically).
+    """
     t = time.perf_counter()
-    pattern = LaplacianPattern(F, V.shape[0])
-    L_data = pattern.assemble_data(cotangent_corner_weights(Vn, F))
+    pattern = pattern or LaplacianPattern(F, V.shape[0])
+    cw = cotangent_corner_weights(Vn, F) if weights == "cotangent" else np.full(F.shape, 0.5)
+    L_data = pattern.assemble_data(cw)
     dsolver = DirichletSolver(pattern, solver=solver)
     timings["laplacian"] = time.perf_counter() - t
     t = time.perf_counter()

@@ -40,6 +40,8 @@ def sem_iterations(Vn, F, pattern, dsolver, U, *, orientation, max_iterations, t
         data = pattern.assemble_data(stretch_corner_weights(Vn, F, U))
         hi = inversion(h)
         fixed = np.abs(hi) >= radius
+        if fixed.sum() < 3:  # everything inside the radius: keep the three outermost points fixed
+            fixed[np.argsort(np.abs(hi))[-3:]] = True
         X = dsolver.solve(data, fixed, np.column_stack([hi.real, hi.imag]), what="SEM iteration (4.10)")
         hn = X[:, 0] + 1j * X[:, 1]
         Un = inverse_stereographic(hn)
@@ -137,8 +139,22 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
         if folded_faces(U, F, orientation=orientation).size:
             U, repaired = repair_sphere_folds(Vn, F, U, orientation=orientation)
             if folded_faces(U, F, orientation=orientation).size:
-                raise NumericalError(f"{name}: the conformal start has folded faces that the repair "
-                                     f"could not remove")
+                # the conformal factor underflowed (long protrusions): start from the convex
+                # combination map instead; the equiareal steps do not depend on the start's weights
+                log.info("%s: conformal start folds %d faces; using a uniform-weight start",
+                         name, folded_faces(U, F, orientation=orientation).size)
+                cem_history.clear()
+                U, pattern, dsolver, _ = conformal_core(V, F, Vn, orientation, max_iterations=cem_its,
+                                                        tolerance=1e-6, radius=1.5, mobius=True, solver=solver,
+                                                        history=cem_history, timings=timings, weights="uniform",
+                                                        pattern=pattern)
+                history[0] = normalized_stretch_energy(U, F, face_areas(Vn, F))
+                if folded_faces(U, F, orientation=orientation).size:
+                    U, rep = repair_sphere_folds(Vn, F, U, orientation=orientation)
+                    repaired += rep
+                if folded_faces(U, F, orientation=orientation).size:
+                    raise NumericalError(f"{name}: the conformal and the uniform-weight starts both have "
+                                         f"folded faces that the repair could not remove")
         U, n_sem = sem_iterations(Vn, F, pattern, dsolver, U, orientation=orientation,
                                   max_iterations=sem_iterations_max, tolerance=tolerance, radius=radius,
                                   stop_on_fold=True, history=history)

@@ -1,0 +1,176 @@
+"""VSEM: volume-preserving map of a tetrahedral mesh onto the unit ball (Alg. 4.4)."""
+from __future__ import annotations
+
+import logging
+import time
+from typing import Literal
+
+import numpy as np
+
+from ..errors import MeshValidationError
+from ..solvers import DirichletSolver, SolverName
+from ..tetbijectivity import inverted_tet_mask, tet_volume_metrics
+from ..tetlaplacian import (TetLaplacianPattern, tet_cotangent_edge_weights, tet_stretch_edge_weights,
+                            tet_volumes)
+from .common import check_finite
+from .equiareal import spherical_area_preserving_map
+from .result import MapResult
+
+log = logging.getLogger(__name__)
+
+#: Relative weight of the combinatorial (all-ones) Laplacian added to the volumetric one for the
+#: harmonic initial map: on structured grids many cotangent weights are exactly 0 and the interior
+#: graph falls apart (DESIGN.md section 6); this keeps the interior block positive definite while
+#: changing the map only where the cotangent weights say nothing.
+GRAPH_REGULARIZATION = 1e-6
+
+
+def normalize_solid(V: np.ndarray, T: np.ndarray):
+    """Centre a solid at its volume centroid and scale it to the unit ball's volume 4 pi / 3."""
+    vol = np.abs(tet_volumes(V, T))
+    cent = (V[T].mean(axis=1) * vol[:, None]).sum(axis=0) / vol.sum()
+    scale = (4.0 * np.pi / 3.0 / vol.sum()) ** (1.0 / 3.0)
+    return (V - cent) * scale
+
+
+def scaled_stretch_energy(Vn: np.ndarray, T: np.ndarray, U: np.ndarray) -> float:
+    """``|M| * (3/2) sum |f(tau)|^2 / |tau| / |f(M)|^2`` scaled to 1 for a volume-preserving map.
+
+    This is the stretch energy (4.18) in closed form, ``(3/2) sum |f(tau)|^2 / |tau|``, divided by its
+    lower bound ``(3/2) |f(M)|^2 / |M|`` (Cauchy-Schwarz): ``E - 1`` is the volume-weighted variance
+    of the volume ratios, independent of units.
+    """
+    vs = np.abs(tet_volumes(Vn, T))
+    vf = np.abs(tet_volumes(U, T))
+    return float(vs.sum() * (vf * vf / vs).sum() / vf.sum() ** 2)
+
+
+def _regularized(data_pattern: TetLaplacianPattern, weights: np.ndarray) -> np.ndarray:
+    """Assembled data of ``weights`` plus :data:`GRAPH_REGULARIZATION` times the graph Laplacian."""
+    data = data_pattern.assemble_data(weights)
+    scale = np.abs(data[data_pattern.diag_pos]).mean()
+    graph = data_pattern.assemble_data(np.ones_like(weights))
+    # each edge appears in several tets: the graph term's weights are multiplicities, fine here
+    return data + GRAPH_REGULARIZATION * scale / max(np.abs(graph[data_pattern.diag_pos]).mean(), 1e-300) * graph
+
+
+def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "refined",
+                               max_iterations: int | None = None, tolerance: float = 1e-6,
+                               boundary_method: Literal["refined", "paper"] = "refined",
+                               solver: SolverName = "auto", validate: bool = True, name: str = "mesh",
+                               return_result: bool = False):
+    """Volume-preserving map of a tet mesh with one genus-0 boundary onto the unit ball (VSEM, Alg. 4.4).
+
+    Parameters
+    ----------
+    V : (n, 3) float array
+    T : (k, 4) int array
+        Tetrahedra of a connected solid whose boundary is one closed genus-0 manifold surface.
+    method : {"refined", "paper"}
+        ``"paper"``: Alg. 4.4 as published: harmonic extension of the boundary map, then the
+        iteration (4.20) until the stretch energy decreases by less than ``tolerance`` (at most 10
+        iterations). ``"refined"``: the same iteration with every step line-searched on the
+        stretch energy (a step that raises it is shortened, not taken), up to 30 iterations.
+    max_iterations : int, optional
+        Cap on the iterations of (4.20) (default 10 for ``"paper"``, 30 for ``"refined"``).
+    tolerance : float
+        ``epsilon`` of Alg. 4.4 on the decrease of the scaled stretch energy (see
+        :func:`scaled_stretch_energy`; the solid is scaled to volume 4 pi / 3 first).
+    boundary_method : {"refined", "paper"}
+        Method of the boundary's equiareal sphere map (:func:`meshparam.spherical_area_preserving_map`).
+    solver, validate, name, return_result
+        As in :func:`meshparam.spherical_conformal_map`.
+
+    Returns
+    -------
+    U : (n, 3) float array, or MapResult
+        Boundary vertices on the unit sphere, interior vertices inside, same rows as ``V``.
+
+    Notes
+    -----
+    The stretch Laplacian (4.19) with weights (4.17) is the image's cotangent Laplacian with each
+    tet's contribution scaled by ``|f(tau)| / |tau|``; its interior block is SPD, and the boundary
+    set ``B`` never changes, so one symbolic factorization serves every iteration. The energy (4.18)
+    is ``(3/2) sum |f(tau)|^2 / |tau|``, minimal exactly for volume-preserving maps at fixed image
+    volume. Inverted tets (App. B.3) are counted in ``metrics["inverted_tets"]``.
+    """
+    from ..tetvalidation import boundary_faces, validate_tet_mesh
+
+    if method not in ("paper", "refined"):
+        raise ValueError(f"method must be 'paper' or 'refined', got {method!r}")
+    t0 = time.perf_counter()
+    V = np.asarray(V, dtype=np.float64)
+    T = np.asarray(T)
+    if validate:
+        info = validate_tet_mesh(V, T, name=name)
+        T_work = np.asarray(info.T, dtype=np.int64)
+    else:
+        T_work = np.asarray(T, dtype=np.int64)
+        if (tet_volumes(V, T_work) < 0).all():
+            T_work = T_work[:, [0, 1, 3, 2]]
+    n = V.shape[0]
+    Vn = normalize_solid(V, T_work)
+    timings = {"prepare": time.perf_counter() - t0}
+
+    # boundary: its equiareal sphere map (Alg. 4.4, step 3)
+    t = time.perf_counter()
+    Fb = boundary_faces(T_work)
+    bverts, Fb_local = np.unique(Fb, return_inverse=True)
+    Fb_local = Fb_local.reshape(-1, 3)
+    if bverts.size == n:
+        raise MeshValidationError(name, "no_interior_vertices", "every vertex is on the boundary")
+    sphere = spherical_area_preserving_map(Vn[bverts], Fb_local, method=boundary_method, solver=solver,
+                                           validate=False, name=f"{name} (boundary)", return_result=True)
+    timings["boundary_map"] = time.perf_counter() - t
+    fixed = np.zeros(n, dtype=bool)
+    fixed[bverts] = True
+    X = np.zeros((n, 3))
+    X[bverts] = sphere.U
+
+    # harmonic extension (step 4)
+    t = time.perf_counter()
+    pattern = TetLaplacianPattern(T_work, n)
+    dsolver = DirichletSolver(pattern, solver=solver)
+    g = dsolver.solve(_regularized(pattern, tet_cotangent_edge_weights(Vn, T_work)), fixed, X,
+                      what="VSEM harmonic map (Alg. 4.4, step 4)")
+    check_finite(g, "VSEM")
+    timings["harmonic"] = time.perf_counter() - t
+
+    # the iteration (4.20)
+    t = time.perf_counter()
+    cap = max_iterations if max_iterations is not None else (10 if method == "paper" else 30)
+    Eg = scaled_stretch_energy(Vn, T_work, g)
+    history = [Eg]
+    for _ in range(cap):
+        data = _regularized(pattern, tet_stretch_edge_weights(Vn, T_work, g))
+        f = dsolver.solve(data, fixed, g, what="VSEM iteration (4.20)")
+        Ef = scaled_stretch_energy(Vn, T_work, f)
+        if method == "refined":
+            lam = 1.0
+            while not (np.isfinite(Ef) and Ef < Eg) and lam > 1e-3:
+                lam *= 0.5
+                f = g + lam * (f - g)
+                Ef = scaled_stretch_energy(Vn, T_work, f)
+            if not (np.isfinite(Ef) and Ef < Eg):
+                break
+        elif not np.isfinite(Ef):
+            break
+        delta = Eg - Ef
+        g, Eg = f, Ef
+        history.append(Eg)
+        if delta <= tolerance:
+            break
+    check_finite(g, "VSEM")
+    timings["vsem"] = time.perf_counter() - t
+    timings["total"] = time.perf_counter() - t0
+    U = g
+    if not return_result:
+        return U
+    metrics = tet_volume_metrics(V, T_work, U)
+    metrics["boundary_folded_faces"] = int(sphere.metrics["folded_faces"])
+    metrics["inverted_tets"] = int(inverted_tet_mask(U, T_work, V=V).sum())
+    res = MapResult(U=U, method=f"ball-{method}", energy_history=history, iterations=len(history) - 1,
+                    timings=timings, metrics=metrics,
+                    info={"boundary": sphere.report(), "n_boundary_vertices": int(bverts.size),
+                          "factorizations": dsolver.factorizations})
+    return res
