@@ -15,6 +15,7 @@ from ..tetlaplacian import (TetLaplacianPattern, tet_cotangent_edge_weights, tet
 from .common import check_finite
 from .equiareal import spherical_area_preserving_map
 from .result import MapResult
+from .volume_newton import refine_volume
 
 log = logging.getLogger(__name__)
 
@@ -56,7 +57,7 @@ def _regularized(data_pattern: TetLaplacianPattern, weights: np.ndarray) -> np.n
 
 def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "refined",
                                max_iterations: int | None = None, tolerance: float = 1e-6,
-                               boundary_method: Literal["refined", "paper"] = "refined",
+                               boundary_method: Literal["refined", "paper"] = "refined", gn_iterations: int = 10,
                                solver: SolverName = "auto", validate: bool = True, name: str = "mesh",
                                return_result: bool = False):
     """Volume-preserving map of a tet mesh with one genus-0 boundary onto the unit ball (VSEM, Alg. 4.4).
@@ -162,15 +163,26 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
             break
     check_finite(g, "VSEM")
     timings["vsem"] = time.perf_counter() - t
+    n_gn = 0
+    if method == "refined":
+        t = time.perf_counter()
+        vs = np.abs(tet_volumes(Vn, T_work))
+        g, n_gn = refine_volume(g, T_work, vs, pattern, fixed, max_iterations=gn_iterations, solver=solver,
+                                history=history)
+        check_finite(g, "VSEM refinement")
+        timings["gauss_newton"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t0
     U = g
     if not return_result:
         return U
     metrics = tet_volume_metrics(V, T_work, U)
-    metrics["boundary_folded_faces"] = int(sphere.metrics["folded_faces"])
+    from ..bijectivity import folded_faces
+
+    metrics["boundary_folded_faces"] = int(folded_faces(U, Fb).size)
     metrics["inverted_tets"] = int(inverted_tet_mask(U, T_work, V=V).sum())
     res = MapResult(U=U, method=f"ball-{method}", energy_history=history, iterations=len(history) - 1,
                     timings=timings, metrics=metrics,
                     info={"boundary": sphere.report(), "n_boundary_vertices": int(bverts.size),
+                          "gauss_newton_iterations": n_gn,
                           "factorizations": dsolver.factorizations})
     return res
