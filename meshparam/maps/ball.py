@@ -70,10 +70,14 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
     method : {"refined", "paper"}
         ``"paper"``: Alg. 4.4 as published: harmonic extension of the boundary map, then the
         iteration (4.20) until the stretch energy decreases by less than ``tolerance`` (at most 10
-        iterations). ``"refined"``: the same iteration with every step line-searched on the
-        stretch energy (a step that raises it is shortened, not taken), up to 30 iterations.
+        iterations). ``"refined"`` (default): three line-searched iterations of (4.20) (a step
+        that raises the energy is shortened, not taken), then the Gauss-Newton refinement of
+        :mod:`meshparam.maps.volume_newton`: boundary vertices glide on the sphere, inverted tets
+        are untangled, and no step inverts a tet or folds a boundary face.
     max_iterations : int, optional
-        Cap on the iterations of (4.20) (default 10 for ``"paper"``, 30 for ``"refined"``).
+        Cap on the iterations of (4.20) (default 10 for ``"paper"``, 3 for ``"refined"``).
+    gn_iterations : int
+        Cap on the Gauss-Newton steps of ``"refined"``.
     tolerance : float
         ``epsilon`` of Alg. 4.4 on the decrease of the scaled stretch energy (see
         :func:`scaled_stretch_energy`; the solid is scaled to volume 4 pi / 3 first).
@@ -139,7 +143,7 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
 
     # the iteration (4.20)
     t = time.perf_counter()
-    cap = max_iterations if max_iterations is not None else (10 if method == "paper" else 30)
+    cap = max_iterations if max_iterations is not None else (10 if method == "paper" else 3)
     Eg = scaled_stretch_energy(Vn, T_work, g)
     history = [Eg]
     for _ in range(cap):
@@ -168,7 +172,10 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
         t = time.perf_counter()
         vs = np.abs(tet_volumes(Vn, T_work))
         g, n_gn = refine_volume(g, T_work, vs, pattern, fixed, max_iterations=gn_iterations, solver=solver,
-                                history=history)
+                                volume_tolerance=2e-3, history=history)
+        left = int(inverted_tet_mask(g, T_work).sum())
+        if left:
+            log.warning("%s: %d inverted tets remain after the refinement", name, left)
         check_finite(g, "VSEM refinement")
         timings["gauss_newton"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t0

@@ -47,14 +47,22 @@ def volume_energy(U: np.ndarray, T: np.ndarray, vol_src: np.ndarray) -> float:
     return float((vol_src * r * r).sum() / vol_src.sum())
 
 
-def inversion_free_step(U, D, T, boundary, *, incidence, halvings: int = 10, max_rounds: int = 400):
-    """Damp ``D`` locally until ``retract(U + D)`` inverts no tet whose image was positive.
+def _face_dets(X, F):
+    return np.einsum("ij,ij->i", X[F[:, 0]], np.cross(X[F[:, 1]], X[F[:, 2]]))
 
-    Boundary vertices are retracted onto the unit sphere. Vertices of tets that would invert get
-    their displacement halved ``halvings`` times, then zeroed; zeroing spreads until nothing
-    inverts (at worst ``D = 0``). Returns the damped displacement and the new positions.
+
+def inversion_free_step(U, D, T, boundary, *, incidence, faces=None, face_incidence=None, halvings: int = 10,
+                        max_rounds: int = 400):
+    """Damp ``D`` locally until ``retract(U + D)`` inverts no tet and folds no boundary face.
+
+    Boundary vertices are retracted onto the unit sphere. A tet counts if its image was
+    positively oriented before; a boundary face ``faces`` (outward) if it was unfolded on the
+    sphere before (App. B.1: ``det(p0, p1, p2) > 0``). Vertices of offending elements get their
+    displacement halved ``halvings`` times, then zeroed; zeroing spreads until nothing breaks
+    (at worst ``D = 0``). Returns the damped displacement and the new positions.
     """
     ok0 = tet_volumes(U, T) > 0
+    okf = _face_dets(U, faces) > 0 if faces is not None else None
     D = D.copy()
 
     def place(idx):
@@ -62,20 +70,27 @@ def inversion_free_step(U, D, T, boundary, *, incidence, halvings: int = 10, max
         b = idx[boundary[idx]]
         X[b] /= np.linalg.norm(X[b], axis=1, keepdims=True)
 
+    def offenders(cand_t, cand_f):
+        vt = T[cand_t[ok0[cand_t] & ~(tet_volumes(X, T[cand_t]) > 0)]].ravel()
+        if faces is None or cand_f.size == 0:
+            return np.unique(vt)
+        vf = faces[cand_f[okf[cand_f] & ~(_face_dets(X, faces[cand_f]) > 0)]].ravel()
+        return np.unique(np.concatenate([vt, vf]))
+
     X = np.empty_like(U)
     place(np.arange(U.shape[0]))
-    bad = np.flatnonzero(ok0 & ~(tet_volumes(X, T) > 0))
+    vb = offenders(np.arange(len(T)), np.arange(len(faces)) if faces is not None else np.zeros(0, int))
     for rnd in range(max_rounds):
-        if bad.size == 0:
+        if vb.size == 0:
             break
-        vb = np.unique(T[bad].ravel())
         if rnd < halvings:
             D[vb] *= 0.5
         else:
             D[vb] = 0.0
         place(vb)
-        cand = np.unique(incidence[vb].indices)
-        bad = cand[ok0[cand] & ~(tet_volumes(X, T[cand]) > 0)]
+        cand_t = np.unique(incidence[vb].indices)
+        cand_f = np.unique(face_incidence[vb].indices) if faces is not None else np.zeros(0, int)
+        vb = offenders(cand_t, cand_f)
     return D, X
 
 
@@ -185,13 +200,19 @@ def refine_volume(U: np.ndarray, T: np.ndarray, vol_src: np.ndarray, pattern: Te
     gn = BallVolumeGaussNewton(T, pattern, vol_src, boundary, regularization=regularization, solver=solver)
     incidence = sp.csr_matrix((np.ones(4 * len(T)), (T.ravel(), np.repeat(np.arange(len(T)), 4))),
                               shape=(pattern.n, len(T)))
+    from ..tetvalidation import boundary_faces
+
+    faces = boundary_faces(T)
+    face_incidence = sp.csr_matrix((np.ones(faces.size), (faces.ravel(), np.repeat(np.arange(len(faces)), 3))),
+                                   shape=(pattern.n, len(faces)))
     E = volume_energy(U, T, vol_src)
     done = 0
     for _ in range(max_iterations):
         D = gn.direction(U)
         accepted = None
         for lam in (1.0, 0.5, 0.25, 0.125, 0.0625):
-            _, X = inversion_free_step(U, lam * D, T, boundary, incidence=incidence)
+            _, X = inversion_free_step(U, lam * D, T, boundary, incidence=incidence, faces=faces,
+                                       face_incidence=face_incidence)
             En = volume_energy(X, T, vol_src)
             if np.isfinite(En) and En < E:
                 accepted = (X, En, lam)

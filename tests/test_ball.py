@@ -1,0 +1,92 @@
+"""VSEM ball maps: analytic cases, the published variant against the refined one, contracts."""
+import numpy as np
+import pytest
+
+from meshparam.errors import MeshValidationError
+from meshparam.maps.ball import ball_volume_preserving_map, normalize_solid
+from meshparam.maps.volume_newton import refine_volume
+from meshparam.tetbijectivity import inverted_tets
+from meshparam.tetlaplacian import TetLaplacianPattern, tet_volumes
+from meshparam.tetvalidation import boundary_faces
+
+from tetmeshes import ball_grid, cube_grid, shared_tet
+
+
+def _contract(V, T, U):
+    b = np.unique(boundary_faces(T))
+    r = np.linalg.norm(U, axis=1)
+    assert U.shape == V.shape
+    assert np.abs(r[b] - 1).max() < 1e-9
+    assert r.max() <= 1 + 1e-9
+    assert inverted_tets(U, T, V=V) == 0
+
+
+def test_ball_maps_nearly_to_itself():
+    V, T = ball_grid(6)
+    V0 = V.copy()
+    res = ball_volume_preserving_map(V, T, return_result=True)
+    _contract(V, T, res.U)
+    assert res.metrics["total_volume_distortion"] < 1e-3
+    assert res.metrics["volume_ratio_sd"] < 5e-3
+    assert np.array_equal(V, V0)
+
+
+def test_ellipsoid_refined_beats_published():
+    # a linear map sends the ellipsoid onto the ball preserving volume, but its boundary map is
+    # not equiareal: Alg. 4.4 (fixed equiareal boundary) cannot reach it, the gliding boundary can
+    V, T = ball_grid(6)
+    E = V * np.array([1.0, 1.5, 2.0])
+    paper = ball_volume_preserving_map(E, T, method="paper", return_result=True).metrics
+    refined = ball_volume_preserving_map(E, T, return_result=True)
+    _contract(E, T, refined.U)
+    assert refined.metrics["total_volume_distortion"] < 0.5 * paper["total_volume_distortion"]
+    assert refined.metrics["total_volume_distortion"] < 2e-3
+
+
+def test_deformed_cube_no_inversion_and_half_the_distortion():
+    V, T = cube_grid(8)
+    V = V - 0.5
+    V = V + 0.08 * np.column_stack([np.sin(3 * V[:, 1]), np.sin(3 * V[:, 2]), np.sin(3 * V[:, 0])])
+    paper = ball_volume_preserving_map(V, T, method="paper", return_result=True).metrics
+    refined = ball_volume_preserving_map(V, T, return_result=True)
+    _contract(V, T, refined.U)
+    assert refined.metrics["boundary_folded_faces"] == 0
+    assert refined.metrics["total_volume_distortion"] < 0.5 * paper["total_volume_distortion"]
+
+
+def test_spot_tet_published_inverts_refined_does_not():
+    V, T = shared_tet("spot_tet.mesh")
+    paper = ball_volume_preserving_map(V, T, method="paper", return_result=True).metrics
+    refined = ball_volume_preserving_map(V, T, return_result=True)
+    assert paper["inverted_tets"] > 0  # Alg. 4.4 as published leaves inverted tets here
+    _contract(V, T, refined.U)
+    assert refined.metrics["boundary_folded_faces"] == 0
+    assert refined.metrics["total_volume_distortion"] < 0.5 * paper["total_volume_distortion"]
+    assert refined.iterations > 0 and np.all(np.diff(refined.energy_history[-5:]) <= 0)
+
+
+def test_planted_inversions_are_untangled():
+    V, T = ball_grid(6)
+    Vn = normalize_solid(V, T)
+    n = len(V)
+    boundary = np.zeros(n, dtype=bool)
+    boundary[np.unique(boundary_faces(T))] = True
+    U = Vn / np.linalg.norm(Vn[boundary], axis=1).max()
+    inner = np.flatnonzero(~boundary & (np.linalg.norm(U, axis=1) < 0.5))
+    rng = np.random.default_rng(0)
+    U = U.copy()
+    U[inner[:5]] += 0.25 * rng.standard_normal((5, 3))  # throw five interior vertices about
+    assert inverted_tets(U, T) > 0
+    R, its = refine_volume(U, T, np.abs(tet_volumes(Vn, T)), TetLaplacianPattern(T, n), boundary,
+                           max_iterations=30)
+    assert its > 0
+    assert inverted_tets(R, T) == 0
+
+
+def test_invalid_solid_rejected():
+    V1, T1 = cube_grid(1)
+    V = np.vstack([V1, V1 + 5.0])
+    T = np.vstack([T1, T1 + len(V1)])
+    with pytest.raises(MeshValidationError) as info:
+        ball_volume_preserving_map(V, T, name="two_cubes")
+    assert info.value.defect == "components" and "two_cubes" in str(info.value)
