@@ -5,7 +5,9 @@
 #   Debian packages: libsuitesparse-dev (CHOLMOD, for scikit-sparse), libopenblas0-pthread
 #                    (a fast BLAS for CHOLMOD's supernodal factorization), gcc and the Python
 #                    headers (scikit-sparse 0.4.16 builds from source), python3-venv.
-#   Python:          pip install -e ".[full,test,cholmod]" into .venv (see pyproject.toml).
+#   Python:          pip install -e ".[full,test,cholmod]" into .venv (see pyproject.toml);
+#                    PoCL, the CPU OpenCL runtime of the OpenCL backend (pocl-binary-distribution,
+#                    PoCL 3.0, a 58 MB wheel that plugs into the PyPI pyopencl wheel; no root).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -32,3 +34,11 @@ fi
 echo "setup: installing meshparam and its dependencies into .venv" >&2
 .venv/bin/python -m pip install -q -e ".[full,test,cholmod]"
 .venv/bin/python -c "import meshparam, sksparse.cholmod; print('setup: meshparam', meshparam.__version__, 'ready (CHOLMOD available)')" >&2
+# PoCL: a CPU OpenCL device with float64 for meshparam.backends (pip skips it when present)
+.venv/bin/python -m pip install -q "pocl-binary-distribution>=3.0"
+.venv/bin/python - >&2 <<'PY' || echo "setup: warning: no OpenCL device with float64; the OpenCL backend will be unavailable" >&2
+import pyopencl as cl
+devices = [d for p in cl.get_platforms() for d in p.get_devices() if "cl_khr_fp64" in d.extensions]
+assert devices
+print("setup: OpenCL device", devices[0].name.strip(), "(" + devices[0].platform.version.strip() + "), float64")
+PY

@@ -10,9 +10,8 @@ import numpy as np
 from ..errors import MeshValidationError
 from ..solvers import DirichletSolver, SolverName
 from ..tetbijectivity import inverted_tet_mask, tet_volume_metrics
-from ..tetlaplacian import (TetLaplacianPattern, tet_cotangent_edge_weights, tet_stretch_edge_weights,
-                            tet_volumes)
-from .common import check_finite
+from ..tetlaplacian import TetLaplacianPattern, tet_volumes
+from .common import check_finite, pick_backend
 from .equiareal import spherical_area_preserving_map
 from .result import MapResult
 from .volume_newton import refine_volume
@@ -46,11 +45,9 @@ def scaled_stretch_energy(Vn: np.ndarray, T: np.ndarray, U: np.ndarray) -> float
     return float(vs.sum() * (vf * vf / vs).sum() / vf.sum() ** 2)
 
 
-def _regularized(data_pattern: TetLaplacianPattern, weights: np.ndarray) -> np.ndarray:
-    """Assembled data of ``weights`` plus :data:`GRAPH_REGULARIZATION` times the graph Laplacian."""
-    data = data_pattern.assemble_data(weights)
+def _regularized(data_pattern: TetLaplacianPattern, data: np.ndarray, graph: np.ndarray) -> np.ndarray:
+    """Assembled Laplacian ``data`` plus :data:`GRAPH_REGULARIZATION` times the graph Laplacian ``graph``."""
     scale = np.abs(data[data_pattern.diag_pos]).mean()
-    graph = data_pattern.assemble_data(np.ones_like(weights))
     # each edge appears in several tets: the graph term's weights are multiplicities, fine here
     return data + GRAPH_REGULARIZATION * scale / max(np.abs(graph[data_pattern.diag_pos]).mean(), 1e-300) * graph
 
@@ -58,8 +55,8 @@ def _regularized(data_pattern: TetLaplacianPattern, weights: np.ndarray) -> np.n
 def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "refined",
                                max_iterations: int | None = None, tolerance: float = 1e-6,
                                boundary_method: Literal["refined", "paper"] = "refined", gn_iterations: int = 10,
-                               solver: SolverName = "auto", validate: bool = True, name: str = "mesh",
-                               return_result: bool = False):
+                               solver: SolverName = "auto", backend: str = "auto", validate: bool = True,
+                               name: str = "mesh", return_result: bool = False):
     """Volume-preserving map of a tet mesh with one genus-0 boundary onto the unit ball (VSEM, Alg. 4.4).
 
     Parameters
@@ -83,8 +80,8 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
         :func:`scaled_stretch_energy`; the solid is scaled to volume 4 pi / 3 first).
     boundary_method : {"refined", "paper"}
         Method of the boundary's equiareal sphere map (:func:`meshparam.spherical_area_preserving_map`).
-    solver, validate, name, return_result
-        As in :func:`meshparam.spherical_conformal_map`.
+    solver, backend, validate, name, return_result
+        As in :func:`meshparam.spherical_conformal_map`; ``backend`` also serves the boundary map.
 
     Returns
     -------
@@ -125,7 +122,8 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
     if bverts.size == n:
         raise MeshValidationError(name, "no_interior_vertices", "every vertex is on the boundary")
     sphere = spherical_area_preserving_map(Vn[bverts], Fb_local, method=boundary_method, solver=solver,
-                                           validate=False, name=f"{name} (boundary)", return_result=True)
+                                           backend=backend, validate=False, name=f"{name} (boundary)",
+                                           return_result=True)
     timings["boundary_map"] = time.perf_counter() - t
     fixed = np.zeros(n, dtype=bool)
     fixed[bverts] = True
@@ -134,20 +132,22 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
 
     # harmonic extension (step 4)
     t = time.perf_counter()
+    cap = max_iterations if max_iterations is not None else (10 if method == "paper" else 3)
+    be = pick_backend(backend, T_work.shape[0] * (1 + cap))
     pattern = TetLaplacianPattern(T_work, n)
+    graph = pattern.assemble_data(np.ones((T_work.shape[0], 6)))
     dsolver = DirichletSolver(pattern, solver=solver)
-    g = dsolver.solve(_regularized(pattern, tet_cotangent_edge_weights(Vn, T_work)), fixed, X,
+    g = dsolver.solve(_regularized(pattern, be.tet_laplacian_data(pattern, Vn, T_work), graph), fixed, X,
                       what="VSEM harmonic map (Alg. 4.4, step 4)")
     check_finite(g, "VSEM")
     timings["harmonic"] = time.perf_counter() - t
 
     # the iteration (4.20)
     t = time.perf_counter()
-    cap = max_iterations if max_iterations is not None else (10 if method == "paper" else 3)
     Eg = scaled_stretch_energy(Vn, T_work, g)
     history = [Eg]
     for _ in range(cap):
-        data = _regularized(pattern, tet_stretch_edge_weights(Vn, T_work, g))
+        data = _regularized(pattern, be.tet_stretch_laplacian_data(pattern, Vn, T_work, g), graph)
         f = dsolver.solve(data, fixed, g, what="VSEM iteration (4.20)")
         Ef = scaled_stretch_energy(Vn, T_work, f)
         if method == "refined":
@@ -190,6 +190,6 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
     res = MapResult(U=U, method=f"ball-{method}", energy_history=history, iterations=len(history) - 1,
                     timings=timings, metrics=metrics,
                     info={"boundary": sphere.report(), "n_boundary_vertices": int(bverts.size),
-                          "gauss_newton_iterations": n_gn,
+                          "gauss_newton_iterations": n_gn, "backend": be.describe(),
                           "factorizations": dsolver.factorizations})
     return res

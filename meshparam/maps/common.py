@@ -42,3 +42,20 @@ def check_finite(U: np.ndarray, what: str):
     """Raise :class:`NumericalError` if ``U`` has non-finite entries."""
     if not np.all(np.isfinite(U)):
         raise NumericalError(f"{what}: non-finite coordinates in the map")
+
+
+#: ``backend="auto"`` uses OpenCL only when a map assembles at least this many element values in
+#: all (elements x assemblies): below it, building the programs and the gather lists costs more
+#: than the kernels save (measured: benchmarks/bench_kernels.py).
+AUTO_OPENCL_WORK = 2_000_000
+
+
+def pick_backend(backend, work: int):
+    """Resolve the element-work backend of a map (:mod:`meshparam.backends`)."""
+    import os
+
+    from ..backends import BACKEND_ENV, get_backend
+
+    if backend in (None, "auto") and not os.environ.get(BACKEND_ENV):
+        return get_backend("numpy") if work < AUTO_OPENCL_WORK else get_backend("auto", n_elements=work)
+    return get_backend(backend, n_elements=work)

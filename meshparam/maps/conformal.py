@@ -11,7 +11,7 @@ from ..errors import NumericalError
 from ..geometry import face_areas
 from ..laplacian import LaplacianPattern, cotangent_corner_weights
 from ..solvers import DirichletSolver, SolverName
-from .common import check_finite, orient_like_source, prepare_surface
+from .common import check_finite, orient_like_source, pick_backend, prepare_surface
 from .mobius import mobius_balance
 from .result import MapResult
 from .stereographic import inverse_stereographic, inversion
@@ -106,7 +106,7 @@ def cem_iterations(Vn, F, pattern, solver, L_data, *, max_iterations, tolerance,
 
 
 def conformal_core(V, F, Vn, orientation, *, max_iterations, tolerance, radius, mobius, solver, history, timings,
-                   weights="cotangent", pattern=None):
+                   weights="cotangent", pattern=None, backend=None):
     """CEM on an already validated and normalised surface; returns (U, pattern, dirichlet solver, flipped).
 
     ``weights="uniform"`` replaces the cotangent weights by 1 on every edge: the initial map of
@@ -116,8 +116,11 @@ def conformal_core(V, F, Vn, orientation, *, max_iterations, tolerance, radius, 
     """
     t = time.perf_counter()
     pattern = pattern or LaplacianPattern(F, V.shape[0])
-    cw = cotangent_corner_weights(Vn, F) if weights == "cotangent" else np.full(F.shape, 0.5)
-    L_data = pattern.assemble_data(cw)
+    if weights == "cotangent":
+        L_data = (backend.surface_laplacian_data(pattern, Vn, F) if backend is not None
+                  else pattern.assemble_data(cotangent_corner_weights(Vn, F)))
+    else:
+        L_data = pattern.assemble_data(np.full(F.shape, 0.5))
     dsolver = DirichletSolver(pattern, solver=solver)
     timings["laplacian"] = time.perf_counter() - t
     t = time.perf_counter()
@@ -135,7 +138,8 @@ def conformal_core(V, F, Vn, orientation, *, max_iterations, tolerance, radius, 
 
 def spherical_conformal_map(V, F, *, max_iterations: int = 5, tolerance: float = 1e-6, radius: float = 1.5,
                             mobius: bool = True, repair: bool = True, solver: SolverName = "auto",
-                            validate: bool = True, name: str = "mesh", return_result: bool = False):
+                            backend: str = "auto", validate: bool = True, name: str = "mesh",
+                            return_result: bool = False):
     """Spherical conformal map of a genus-0 closed triangle mesh (CEM, Alg. 4.1 and 4.2).
 
     Parameters
@@ -159,6 +163,10 @@ def spherical_conformal_map(V, F, *, max_iterations: int = 5, tolerance: float =
         Unfold any folded face with :func:`meshparam.bijectivity.repair_sphere_folds`.
     solver : {"auto", "cholmod", "scipy"}
         Sparse solver backend.
+    backend : {"auto", "numpy", "opencl"}
+        Backend of the per-element work (:mod:`meshparam.backends`); ``"auto"`` picks OpenCL
+        only for large enough work (:data:`meshparam.maps.common.AUTO_OPENCL_WORK`); the
+        environment variable ``MESHPARAM_BACKEND`` overrides ``"auto"``.
     validate : bool
         Check the mesh first (:func:`meshparam.validation.validate_surface`).
     name : str
@@ -197,11 +205,12 @@ def spherical_conformal_map(V, F, *, max_iterations: int = 5, tolerance: float =
     """
     t0 = time.perf_counter()
     V, F, Vn, orientation = prepare_surface(V, F, validate=validate, name=name)
+    be = pick_backend(backend, F.shape[0])
     timings = {"prepare": time.perf_counter() - t0}
     history = []
     U, _, _, flipped = conformal_core(V, F, Vn, orientation, max_iterations=max_iterations, tolerance=tolerance,
                                       radius=radius, mobius=mobius, solver=solver, history=history,
-                                      timings=timings)
+                                      timings=timings, backend=be)
     repaired = 0
     if repair and folded_faces(U, F, orientation=orientation).size:
         t = time.perf_counter()
@@ -217,6 +226,7 @@ def spherical_conformal_map(V, F, *, max_iterations: int = 5, tolerance: float =
     from ..metrics import sphere_distortion
 
     res = MapResult(U=U, method="conformal", energy_history=history, iterations=len(history) - 1,
-                    timings=timings, repaired_faces=repaired, orientation_flipped=flipped)
+                    timings=timings, repaired_faces=repaired, orientation_flipped=flipped,
+                    info={"backend": be.describe()})
     res.metrics = sphere_distortion(V, F, U)
     return res

@@ -13,7 +13,7 @@ from ..geometry import face_areas
 from ..laplacian import stretch_corner_weights
 from ..solvers import SolverName
 from .area_newton import fold_count, normalized_stretch_energy, refine_equiareal
-from .common import check_finite, orient_like_source, prepare_surface
+from .common import check_finite, orient_like_source, pick_backend, prepare_surface
 from .conformal import conformal_core
 from .result import MapResult
 from .stereographic import inverse_stereographic, inversion, stereographic
@@ -22,7 +22,7 @@ log = logging.getLogger(__name__)
 
 
 def sem_iterations(Vn, F, pattern, dsolver, U, *, orientation, max_iterations, tolerance, radius,
-                   stop_on_fold, history):
+                   stop_on_fold, history, backend=None):
     """The fixed-point iteration (4.10) of Alg. 4.3 from the sphere map ``U``.
 
     Each iteration builds the stretch Laplacian (4.9) of the current image, inverts the
@@ -37,7 +37,8 @@ def sem_iterations(Vn, F, pattern, dsolver, U, *, orientation, max_iterations, t
     parity = 1.0
     accepted = 0
     for _ in range(max_iterations):
-        data = pattern.assemble_data(stretch_corner_weights(Vn, F, U))
+        data = (backend.surface_stretch_laplacian_data(pattern, Vn, F, U) if backend is not None
+                else pattern.assemble_data(stretch_corner_weights(Vn, F, U)))
         hi = inversion(h)
         fixed = np.abs(hi) >= radius
         if fixed.sum() < 3:  # everything inside the radius: keep the three outermost points fixed
@@ -68,7 +69,8 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
                                   cem_iterations: int = 2, sem_iterations_max: int = 3, max_iterations: int = 10,
                                   area_tolerance: float = 0.012,
                                   tolerance: float = 1e-6, radius: float = 1.2, regularization: float = 1e-2,
-                                  repair: bool = True, solver: SolverName = "auto", validate: bool = True,
+                                  repair: bool = True, solver: SolverName = "auto", backend: str = "auto",
+                                  validate: bool = True,
                                   name: str = "mesh", return_result: bool = False):
     """Spherical equiareal map of a genus-0 closed triangle mesh (SEM, Alg. 4.3, refined).
 
@@ -100,7 +102,7 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
         ``r`` of Alg. 4.3 (1.2 in the paper).
     regularization : float
         Smoothing weight of the Gauss-Newton step.
-    repair, solver, validate, name, return_result
+    repair, solver, backend, validate, name, return_result
         As in :func:`meshparam.spherical_conformal_map`. With ``method="paper"`` folds that
         the repair cannot remove are reported (a warning, and ``metrics["folded_faces"]``)
         rather than raised: that variant exists to show the published algorithm's result.
@@ -121,18 +123,20 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
         raise ValueError(f"method must be 'refined' or 'paper', got {method!r}")
     t0 = time.perf_counter()
     V, F, Vn, orientation = prepare_surface(V, F, validate=validate, name=name)
+    be = pick_backend(backend, F.shape[0] * (1 + (max_iterations if method == "paper" else sem_iterations_max)))
     timings = {"prepare": time.perf_counter() - t0}
     cem_history = []
     cem_its = 5 if method == "paper" else cem_iterations
     U, pattern, dsolver, _ = conformal_core(V, F, Vn, orientation, max_iterations=cem_its, tolerance=1e-6, radius=1.5,
-                                            mobius=True, solver=solver, history=cem_history, timings=timings)
+                                            mobius=True, solver=solver, history=cem_history, timings=timings,
+                                            backend=be)
     repaired = 0
     history = [normalized_stretch_energy(U, F, face_areas(Vn, F))]
     t = time.perf_counter()
     if method == "paper":
         U, n_sem = sem_iterations(Vn, F, pattern, dsolver, U, orientation=orientation,
                                   max_iterations=max_iterations, tolerance=tolerance, radius=radius,
-                                  stop_on_fold=False, history=history)
+                                  stop_on_fold=False, history=history, backend=be)
         timings["sem"] = time.perf_counter() - t
         n_gn = 0
     else:
@@ -157,7 +161,7 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
                                          f"folded faces that the repair could not remove")
         U, n_sem = sem_iterations(Vn, F, pattern, dsolver, U, orientation=orientation,
                                   max_iterations=sem_iterations_max, tolerance=tolerance, radius=radius,
-                                  stop_on_fold=True, history=history)
+                                  stop_on_fold=True, history=history, backend=be)
         timings["sem"] = time.perf_counter() - t
         t = time.perf_counter()
         U, n_gn = refine_equiareal(U, F, face_areas(Vn, F), pattern, orientation=orientation,
@@ -188,6 +192,6 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
     res = MapResult(U=U, method=f"equiareal-{method}", energy_history=history, iterations=n_sem + n_gn,
                     timings=timings, repaired_faces=repaired, orientation_flipped=flipped,
                     info={"sem_iterations": n_sem, "gauss_newton_iterations": n_gn,
-                          "cem_iterations": len(cem_history) - 1})
+                          "cem_iterations": len(cem_history) - 1, "backend": be.describe()})
     res.metrics = sphere_distortion(V, F, U)
     return res

@@ -1,0 +1,41 @@
+"""Whole maps through the OpenCL and NumPy backends agree (issue 4); the report names the backend."""
+import numpy as np
+import pytest
+
+import meshparam as mp
+from meshparam.backends import opencl_available
+from meshparam.maps.ball import ball_volume_preserving_map
+
+from conftest import load
+from tetmeshes import shared_tet
+
+needs_opencl = pytest.mark.skipif(not opencl_available(), reason="no OpenCL float64 device (install PoCL)")
+
+
+@needs_opencl
+@pytest.mark.parametrize("fn", [mp.spherical_conformal_map, mp.spherical_area_preserving_map])
+def test_sphere_maps_agree_across_backends(fn):
+    V, F = load("spot.obj")
+    a = fn(V, F, backend="numpy", return_result=True)
+    b = fn(V, F, backend="opencl", return_result=True)
+    assert a.info["backend"]["backend"] == "numpy" and b.info["backend"]["backend"] == "opencl"
+    assert np.abs(a.U - b.U).max() < 1e-9
+
+
+@needs_opencl
+@pytest.mark.parametrize("method", ["paper", "refined"])
+def test_ball_map_agrees_across_backends(method):
+    V, T = shared_tet("spot_tet.mesh")
+    a = ball_volume_preserving_map(V, T, method=method, backend="numpy", return_result=True)
+    b = ball_volume_preserving_map(V, T, method=method, backend="opencl", return_result=True)
+    assert b.info["backend"]["backend"] == "opencl"
+    # the tet gather sums in a different order (agrees to 1e-16 of the largest entry); the refined
+    # map's ten nonlinear steps amplify that to about 1e-9
+    assert np.abs(a.U - b.U).max() < (1e-9 if method == "paper" else 1e-8)
+
+
+def test_auto_picks_numpy_for_small_work(monkeypatch):
+    monkeypatch.delenv("MESHPARAM_BACKEND", raising=False)
+    V, F = load("knight_1k.off")
+    res = mp.spherical_conformal_map(V, F, return_result=True)
+    assert res.info["backend"]["backend"] == "numpy"
