@@ -1,0 +1,1 @@
+"""Ready pipelines (JSON) for `meshparam run`."""
