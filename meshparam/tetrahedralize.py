@@ -3,7 +3,9 @@
 :func:`tetrahedralize` fills a closed genus-0 triangle surface with tetrahedra, ready for
 :func:`meshparam.maps.ball.ball_volume_preserving_map`. fTetWild remeshes inside an envelope
 (DESIGN.md section 6): the boundary of the solid is *not* the input surface (its vertices are new, it
-lies within ``epsilon`` of the input), and it differs from run to run.
+lies within ``epsilon`` of the input), and it differs from run to run. Surfaces of more than
+:data:`DEFAULT_MAX_FACES` faces are decimated first (libigl), which keeps the time near a minute on
+2 cores where fTetWild alone takes several.
 
 ``pytetwild`` is imported on first use only. Its versions 0.3.0 to 0.4.2 import PyVista (and VTK)
 when the package is imported, for an accessor this module does not use; when PyVista is missing the
@@ -15,7 +17,9 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import logging
+import os
 import sys
+import tempfile
 import threading
 import time
 import types
@@ -24,17 +28,31 @@ import numpy as np
 
 from .errors import BackendUnavailableError, MeshParamError, MeshValidationError
 
-__all__ = ["DEFAULT_EDGE_LENGTH_FRACTION", "DEFAULT_EPSILON", "import_pytetwild", "tetrahedralize"]
+__all__ = ["DEFAULT_EDGE_LENGTH_FRACTION", "DEFAULT_EPSILON", "DEFAULT_MAX_FACES", "import_pytetwild",
+           "tetrahedralize"]
 
 log = logging.getLogger(__name__)
 
-#: Default target edge length as a fraction of the bounding-box diagonal (PyMeshLab's convention).
-#: Chosen by timing on 2 cores (README, "Measured"): 0.05 finishes in ~20-40 s on 7K-21K-face models
-#: and gives 20K-50K tets.
+#: Default target edge length as a fraction of the bounding-box diagonal (PyMeshLab's convention;
+#: fTetWild's own default, bb/20). Measured on 2 cores with the other defaults: 7-60 s and 14K-25K
+#: tets on the 7K-100K-face dev meshes. At 1e-3 the envelope, not the edge length, sets the size
+#: near the surface: 0.2 and 0.05 give about the same solid, 0.02 three times the tets and twice
+#: the time (bunny_7k: 23K, 25K, 74K tets in 44 s, 33 s, 71 s).
 DEFAULT_EDGE_LENGTH_FRACTION = 0.05
 
 #: Default envelope size, relative to the bounding-box diagonal (fTetWild's default).
 DEFAULT_EPSILON = 1e-3
+
+#: Surfaces with more faces are decimated to this many first (libigl's shortest-edge collapse):
+#: fTetWild's own simplification of the input takes minutes on some models (142 s of 406 s on the
+#: 21K-face David head; the 100K-face lion did not finish in 10 minutes, with or without it), while
+#: the solid it builds has fewer boundary faces than the input anyway. Decimated: 57 s and 45 s.
+DEFAULT_MAX_FACES = 10_000
+
+#: Pieces of fTetWild's output that are not face-connected to the largest one are dropped when they
+#: hold together at most this fraction of the volume (fTetWild can leave tiny islands near thin parts);
+#: larger ones make the result invalid (``components``).
+MAX_DROPPED_VOLUME_FRACTION = 0.01
 
 INSTALL_HINT = "pip install pytetwild"
 
@@ -61,9 +79,10 @@ def import_pytetwild():
     When PyVista is not installed, an empty placeholder module stands in for it during that one import
     and is removed right after, so a later ``import pyvista`` is unaffected.
     """
-    if "pytetwild" in sys.modules:
-        return sys.modules["pytetwild"]
-    if importlib.util.find_spec("pytetwild") is None:
+    module = sys.modules.get("pytetwild")
+    if module is not None:
+        return module
+    if importlib.util.find_spec("pytetwild") is None:  # also when sys.modules blocks it with None
         raise BackendUnavailableError(f"tetrahedralization needs pytetwild (fTetWild): {INSTALL_HINT}")
     with _import_lock:
         placeholder = None
@@ -85,7 +104,8 @@ def import_pytetwild():
 
 def tetrahedralize(V, F, *, edge_length: float | None = None,
                    edge_length_fraction: float = DEFAULT_EDGE_LENGTH_FRACTION,
-                   epsilon: float = DEFAULT_EPSILON, name: str = "mesh"):
+                   epsilon: float = DEFAULT_EPSILON, max_faces: int | None = DEFAULT_MAX_FACES,
+                   name: str = "mesh"):
     """Fill a closed genus-0 triangle surface with positively oriented tetrahedra (fTetWild).
 
     Parameters
@@ -102,6 +122,11 @@ def tetrahedralize(V, F, *, edge_length: float | None = None,
     epsilon : float
         Envelope size: how far the solid's boundary may lie from the surface, as a fraction of the
         bounding-box diagonal, in ``(0, 1)`` (default 1e-3). Smaller is closer and slower.
+    max_faces : int or None
+        A surface with more faces is first decimated to this many (libigl's shortest-edge collapse,
+        :func:`igl.decimate`); ``None`` hands every face to fTetWild (slow on large inputs: minutes).
+        The envelope then surrounds the decimated surface (the solid's volume stays within about 1 %
+        of the input's on the test models).
     name : str
         Name of the mesh in messages.
 
@@ -129,6 +154,11 @@ def tetrahedralize(V, F, *, edge_length: float | None = None,
     correspond to the input's, and the result differs from run to run (fTetWild is multi-threaded).
     fTetWild's tets come out negatively oriented unless ``vtk_ordering=True``; this function asks
     for VTK ordering and also orients every tet by its signed volume, whatever the version does.
+    fTetWild runs in a temporary working directory (it writes ``__tracked_surface.stl`` into the
+    current one). Unreferenced vertices are dropped, and so are detached pieces holding at most
+    :data:`MAX_DROPPED_VOLUME_FRACTION` of the volume (with a logged warning); the result is then
+    checked by :func:`meshparam.tetvalidation.validate_tet_mesh`. Progress: one INFO log record at
+    the start and one at the end (the command line prints them).
 
     Examples
     --------
@@ -154,15 +184,20 @@ def tetrahedralize(V, F, *, edge_length: float | None = None,
         raise MeshParamError(f"tetrahedralize: epsilon must lie in (0, 1), got {epsilon!r}")
     if not diag > 0:
         raise MeshParamError(f"{name}: the surface has an empty bounding box (diagonal {diag!r})")
+    if max_faces is not None and (isinstance(max_faces, bool) or int(max_faces) != max_faces or max_faces < 4):
+        raise MeshParamError(f"tetrahedralize: max_faces must be None or an integer of at least 4, got {max_faces!r}")
 
     pytetwild = import_pytetwild()
+    if max_faces is not None and len(F) > max_faces:
+        V, F = _decimate(V, F, int(max_faces), name)
     target = edge_length if edge_length is not None else fraction * diag
     log.info("tetrahedralizing %s (%d vertices, %d faces) with fTetWild: edge length %.4g (%.3g of the "
              "bounding-box diagonal), envelope %.3g ...", name, len(V), len(F), target, target / diag, epsilon)
     t = time.perf_counter()
-    Vt, Tt = pytetwild.tetrahedralize(V, F.astype(np.int32), edge_length_fac=min(fraction, 1.0),
-                                      edge_length_abs=edge_length, epsilon=epsilon, vtk_ordering=True,
-                                      quiet=True)
+    with _scratch_working_directory():
+        Vt, Tt = pytetwild.tetrahedralize(V, F.astype(np.int32), edge_length_fac=min(fraction, 1.0),
+                                          edge_length_abs=edge_length, epsilon=epsilon, vtk_ordering=True,
+                                          quiet=True)
     seconds = time.perf_counter() - t
     Vt = np.ascontiguousarray(Vt, dtype=np.float64).reshape(-1, 3)
     Tt = np.ascontiguousarray(Tt, dtype=np.int64).reshape(-1, 4)
@@ -171,9 +206,11 @@ def tetrahedralize(V, F, *, edge_length: float | None = None,
                                   "fTetWild returned no tetrahedra; is the surface closed and of non-zero "
                                   "volume?")
 
-    negative = tet_volumes(Vt, Tt) < 0
+    volumes = tet_volumes(Vt, Tt)
+    negative = volumes < 0
     if negative.any():
         Tt[negative] = Tt[negative][:, [0, 1, 3, 2]]
+    Tt = _drop_small_pieces(Tt, np.abs(volumes), len(Vt), name)
     used = np.unique(Tt)
     if used.size < len(Vt):
         remap = np.full(len(Vt), -1, dtype=np.int64)
@@ -190,6 +227,87 @@ def tetrahedralize(V, F, *, edge_length: float | None = None,
     log.info("tetrahedralized %s: %d vertices (%d on the boundary), %d tets in %.2f s", name, len(Vt),
              info.n_boundary_vertices, len(Tt), seconds)
     return Vt, np.ascontiguousarray(info.T, dtype=np.int64)
+
+
+class _scratch_working_directory:
+    """Run the block in a fresh temporary working directory, removed afterwards.
+
+    fTetWild writes ``__tracked_surface.stl`` (and at verbose log levels more files) into the working
+    directory; they must not litter the caller's folder or overwrite a file of that name. The working
+    directory is process-wide: the change is serialised by a lock and undone on exit.
+    """
+
+    _lock = threading.Lock()
+
+    def __enter__(self):
+        self._lock.acquire()
+        try:
+            self._old = os.getcwd()
+            self._tmp = tempfile.TemporaryDirectory(prefix="meshparam-ftetwild-")
+            os.chdir(self._tmp.name)
+        except BaseException:
+            self._lock.release()
+            raise
+        return self
+
+    def __exit__(self, *exc):
+        try:
+            os.chdir(self._old)
+            self._tmp.cleanup()
+        finally:
+            self._lock.release()
+        return False
+
+
+def _decimate(V: np.ndarray, F: np.ndarray, max_faces: int, name: str):
+    """``(V, F)`` decimated to at most ``max_faces`` faces by libigl's shortest-edge collapse."""
+    try:
+        import igl
+    except ImportError:
+        raise BackendUnavailableError("decimating the surface before tetrahedralizing needs libigl: "
+                                      "pip install libigl (or pass max_faces=None)") from None
+    t = time.perf_counter()
+    result = igl.decimate(V, F, max_faces)
+    U, G = (result[1], result[2]) if len(result) == 5 else (result[0], result[1])  # older bindings: (ok, U, G, J, I)
+    U = np.ascontiguousarray(U, dtype=np.float64)
+    G = np.ascontiguousarray(G, dtype=np.int64)
+    log.info("decimated %s from %d to %d faces (libigl shortest-edge collapse) in %.2f s", name, len(F), len(G),
+             time.perf_counter() - t)
+    return U, G
+
+
+def _drop_small_pieces(T: np.ndarray, volumes: np.ndarray, n: int, name: str) -> np.ndarray:
+    """``T`` without the face-connected pieces apart from the largest, when they are tiny (see
+    :data:`MAX_DROPPED_VOLUME_FRACTION`); otherwise ``T`` unchanged (validation then names the defect)."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    from .tetvalidation import TET_FACES
+
+    k = len(T)
+    S = np.sort(T[:, TET_FACES].reshape(-1, 3), axis=1)
+    if n < 2_000_000:  # n**3 fits into int64
+        key = (S[:, 0] * n + S[:, 1]) * n + S[:, 2]
+        order = np.argsort(key, kind="stable")
+        same = key[order][1:] == key[order][:-1]
+    else:
+        order = np.lexsort((S[:, 2], S[:, 1], S[:, 0]))
+        same = np.all(S[order][1:] == S[order][:-1], axis=1)
+    owner = order // 4
+    a, b = owner[:-1][same], owner[1:][same]
+    graph = sp.coo_matrix((np.ones(a.size), (a, b)), shape=(k, k)).tocsr()
+    count, labels = connected_components(graph, directed=False)
+    if count == 1:
+        return T
+    per_piece = np.bincount(labels, weights=volumes, minlength=count)
+    keep = int(np.argmax(per_piece))
+    dropped = float(per_piece.sum() - per_piece[keep]) / float(per_piece.sum())
+    if dropped > MAX_DROPPED_VOLUME_FRACTION:
+        return T
+    mask = labels == keep
+    log.warning("%s: dropped %d small pieces (%d tets, %.2g%% of the volume) that fTetWild left apart from "
+                "the solid", name, count - 1, int(k - mask.sum()), 100.0 * dropped)
+    return T[mask]
 
 
 def _coerce_surface(V, F):
