@@ -158,6 +158,11 @@ class StagedOutputs:
 # --------------------------------------------------------------------------------------------------
 # argument parsing
 # --------------------------------------------------------------------------------------------------
+#: Element-work backend chosen by ``--backend`` for this run (``meshparam.backends``).
+BACKENDS = ("auto", "numpy", "opencl")
+_BACKEND = "auto"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argparse parser of the ``meshparam`` command.
 
@@ -194,6 +199,9 @@ def build_parser() -> argparse.ArgumentParser:
                              "paper (Alg. 4.3 as published)")
     sphere.add_argument("--solver", choices=SOLVERS, default="auto",
                         help="sparse solver (auto: CHOLMOD when installed, else SciPy)")
+    sphere.add_argument("--backend", choices=BACKENDS, default="auto",
+                        help="per-element work: numpy, opencl (PoCL or a GPU; exit 4 without a float64 device) "
+                             "or auto (OpenCL only for large work; env MESHPARAM_BACKEND overrides)")
     sphere.add_argument("--report", metavar="R.json",
                         help="write a JSON report (sizes, seconds, iterations, distortion); '-' for stdout")
     sphere.add_argument("--picture", metavar="P.png",
@@ -223,10 +231,13 @@ def build_parser() -> argparse.ArgumentParser:
     ball.add_argument("input", metavar="IN", help=f"input tet mesh ({tet_formats}) or closed surface ({formats})")
     ball.add_argument("output", metavar="OUT", help=f"output tet mesh ({tet_formats}); must not be IN")
     ball.add_argument("--method", choices=BALL_METHODS, default="refined",
-                      help="refined (default; every step of (4.20) line-searched on the stretch energy) or "
-                           "paper (Alg. 4.4 as published)")
+                      help="refined (default; Gauss-Newton with the boundary gliding on the sphere, no "
+                           "inverted tet, no folded boundary face) or paper (Alg. 4.4 as published)")
     ball.add_argument("--solver", choices=SOLVERS, default="auto",
                       help="sparse solver (auto: CHOLMOD when installed, else SciPy)")
+    ball.add_argument("--backend", choices=BACKENDS, default="auto",
+                      help="per-element work: numpy, opencl (PoCL or a GPU; exit 4 without a float64 device) "
+                           "or auto (OpenCL only for large work; env MESHPARAM_BACKEND overrides)")
     ball.add_argument("--report", metavar="R.json",
                       help="write a JSON report (sizes, seconds per stage, iterations, volume distortion, "
                            "stretch factors, inverted tets); '-' for stdout")
@@ -242,6 +253,11 @@ def build_parser() -> argparse.ArgumentParser:
                       help=f"output folder, created if missing (default ./{DEFAULT_DEMO_DIR})")
     demo.add_argument("--method", choices=METHODS + ("both",), default="both",
                       help="which maps to compute (default both)")
+
+    # the filter layer: list, describe, apply, run (meshparam.filters)
+    from .filters.cli import add_subcommands as add_filter_subcommands
+
+    add_filter_subcommands(sub, parents=[common])
     return parser
 
 
@@ -294,7 +310,11 @@ def main(argv=None) -> int:
         parser.print_help(sys.stderr)
         return 2
     handler = _debug_logging() if debug else None
+    global _BACKEND
+    _BACKEND = getattr(args, "backend", "auto")
     try:
+        if hasattr(args, "filters_handler"):
+            return args.filters_handler(args, console)
         if args.command == "sphere":
             return run_sphere(args, console)
         if args.command == "tetrahedralize":
@@ -746,8 +766,8 @@ def _ball_map(V, info, *, method: str, solver: str, name: str, console: Console)
 
     console.progress(f"mapping: volume-preserving (VSEM {method}, solver {solver}) ...")
     t = time.perf_counter()
-    result = ball.ball_volume_preserving_map(V, info.T, method=method, solver=solver, validate=False, name=name,
-                                             return_result=True)
+    result = ball.ball_volume_preserving_map(V, info.T, method=method, solver=solver, backend=_BACKEND,
+                                             validate=False, name=name, return_result=True)
     seconds = time.perf_counter() - t
     _check_ball_map(result, info.T, name=name)
     console.progress(f"  {result.iterations} iterations, {seconds:.2f} s")
@@ -961,10 +981,11 @@ def _map(V, F, *, method: str, algorithm: str, solver: str, name: str, console: 
     console.progress(f"mapping: {_method_label(method, algorithm, solver)} ...")
     t = time.perf_counter()
     if method == "conformal":
-        result = spherical_conformal_map(V, F, solver=solver, validate=False, name=name, return_result=True)
+        result = spherical_conformal_map(V, F, solver=solver, backend=_BACKEND, validate=False, name=name,
+                                         return_result=True)
     else:
-        result = spherical_area_preserving_map(V, F, method=algorithm, solver=solver, validate=False,
-                                               name=name, return_result=True)
+        result = spherical_area_preserving_map(V, F, method=algorithm, solver=solver, backend=_BACKEND,
+                                               validate=False, name=name, return_result=True)
     seconds = time.perf_counter() - t
     _check_map(result, F, name=name, method=method)
     console.progress(f"  {result.iterations} iterations, {seconds:.2f} s")

@@ -39,3 +39,35 @@ def test_auto_picks_numpy_for_small_work(monkeypatch):
     V, F = load("knight_1k.off")
     res = mp.spherical_conformal_map(V, F, return_result=True)
     assert res.info["backend"]["backend"] == "numpy"
+
+
+@needs_opencl
+def test_cli_ball_backend_opencl_reports_the_device(tmp_path):
+    import json
+
+    from meshparam.cli import main
+    from tetmeshes import TET_MESHES
+
+    src = TET_MESHES / "spot_tet.mesh"
+    if not src.exists():
+        pytest.skip("shared tet meshes not available")
+    rep = tmp_path / "r.json"
+    assert main(["ball", str(src), str(tmp_path / "b.mesh"), "--backend", "opencl", "--report", str(rep), "-q"]) == 0
+    report = json.loads(rep.read_text())
+    assert report["map"]["backend"]["backend"] == "opencl"
+    assert report["map"]["backend"]["float64"] is True
+
+
+def test_cli_backend_opencl_without_device_exits_4(tmp_path, monkeypatch, capsys):
+    from meshparam.cli import main
+
+    monkeypatch.setenv("MESHPARAM_OPENCL_DEVICE", "no-such-device")
+    V, F = load("knight_1k.off")
+    from meshparam.io import write_surface
+
+    src = tmp_path / "k.obj"
+    write_surface(src, V, F)
+    out = tmp_path / "o.obj"
+    assert main(["sphere", str(src), str(out), "--backend", "opencl", "-q"]) == 4
+    assert not out.exists()
+    assert "OpenCL" in capsys.readouterr().err
