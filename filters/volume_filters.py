@@ -94,7 +94,7 @@ def generate_tetrahedral_mesh(ctx, *,
 def generate_ball_volume_preserving_parametrization(
         ctx, *, method: Literal["refined", "paper"] = "refined",
         max_iterations: Annotated[int, Range(0, 1000)] = 0,
-        gn_iterations: Annotated[int, Range(0, 1000)] = 10,
+        gn_iterations: Annotated[int, Range(0, 1000)] = 30,
         tolerance: Annotated[float, Positive] = 1e-6,
         boundary_method: Literal["refined", "paper"] = "refined",
         solver: Solver = "auto", backend: Backend = "auto") -> dict:
@@ -111,7 +111,7 @@ def generate_ball_volume_preserving_parametrization(
         then a Gauss-Newton refinement that untangles inverted tets.
     max_iterations : int, default 0
         Cap on the iterations of (4.20); 0 means the method's own (10 for ``'paper'``, 3 for ``'refined'``).
-    gn_iterations : int, default 10
+    gn_iterations : int, default 30
         Cap on the Gauss-Newton steps of ``'refined'``.
     tolerance : float, default 1e-06
         ``epsilon`` of Alg. 4.4 on the decrease of the scaled stretch energy.

@@ -54,7 +54,7 @@ def _regularized(data_pattern: TetLaplacianPattern, data: np.ndarray, graph: np.
 
 def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "refined",
                                max_iterations: int | None = None, tolerance: float = 1e-6,
-                               boundary_method: Literal["refined", "paper"] = "refined", gn_iterations: int = 10,
+                               boundary_method: Literal["refined", "paper"] = "refined", gn_iterations: int = 30,
                                solver: SolverName = "auto", backend: str = "auto", validate: bool = True,
                                name: str = "mesh", return_result: bool = False):
     """Volume-preserving map of a tet mesh with one genus-0 boundary onto the unit ball (VSEM, Alg. 4.4).

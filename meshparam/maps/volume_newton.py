@@ -232,5 +232,7 @@ def refine_volume(U: np.ndarray, T: np.ndarray, vol_src: np.ndarray, pattern: Te
         if history is not None:
             history.append(E)
         if np.sqrt(E) <= volume_tolerance or (gain < rel_tolerance and not widened):
-            break
+            if not (tet_volumes(U, T) <= 0).any():
+                break
+            # inverted tets remain: keep untangling (up to max_iterations) instead of stopping
     return U, done
