@@ -39,8 +39,6 @@ from __future__ import annotations
 
 import difflib
 import json
-import os
-import secrets
 import time
 from importlib.resources import files
 from pathlib import Path
@@ -48,6 +46,7 @@ from pathlib import Path
 import numpy as np
 import pymeshlab
 
+from meshparam.atomic import write_atomic
 from meshparam.errors import MeshParamError
 
 from .errors import FilterParameterError, NativeFilterError, PipelineError, UnknownFilterError
@@ -241,26 +240,10 @@ def _check_save(at, name, save):
 
 
 # --------------------------------------------------------------------------------------------------
-def _write_atomic(path: Path, write) -> None:
-    tmp = path.parent / f".{path.stem}.{secrets.token_hex(6)}.tmp{path.suffix}"
-    try:
-        with open(tmp, "xb") as fh:
-            write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-
-
 def write_json(path: Path, data) -> None:
     """``data`` as indented JSON at ``path``, atomically."""
     text = json.dumps(data, indent=2, default=_json_default) + "\n"
-    _write_atomic(Path(path), lambda fh: fh.write(text.encode("utf-8")))
+    write_atomic(Path(path), lambda fh: fh.write(text.encode("utf-8")))
 
 
 def _json_default(value):
@@ -281,7 +264,7 @@ def _jsonable(outputs: dict, outdir: Path, prefix: str) -> dict:
     for key, value in outputs.items():
         if isinstance(value, np.ndarray):
             path = outdir / f"{prefix}_{key}.npy"
-            _write_atomic(path, lambda fh, v=value: np.save(fh, v))
+            write_atomic(path, lambda fh, v=value: np.save(fh, v))
             out[key] = {"array": path.name, "shape": list(value.shape), "dtype": str(value.dtype)}
         elif isinstance(value, dict):
             out[key] = _jsonable(value, outdir, f"{prefix}_{key}")

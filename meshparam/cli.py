@@ -44,7 +44,6 @@ import json
 import logging
 import math
 import os
-import secrets
 import sys
 import time
 import traceback
@@ -53,6 +52,7 @@ from importlib.resources import as_file, files
 from pathlib import Path
 
 from . import __version__
+from .atomic import StagedOutputs
 from .errors import BackendUnavailableError, MeshParamError, MeshReadError, MeshValidationError, NumericalError
 from .io import SURFACE_FORMATS, read_surface, write_surface
 from .tetio import TET_FORMATS, read_tet_mesh, write_tet_mesh
@@ -112,49 +112,6 @@ class Console:
 # --------------------------------------------------------------------------------------------------
 # staged outputs: nothing appears at its final path until every output is complete
 # --------------------------------------------------------------------------------------------------
-class StagedOutputs:
-    """Temporary files beside their targets, renamed into place together by :meth:`commit`.
-
-    Each temporary name keeps the target's extension (the writers choose the format by it) and is
-    hidden (``.name.<random>.tmp.ext``). On an exception inside the ``with`` block every temporary
-    file is removed and no target is touched.
-    """
-
-    def __init__(self):
-        self._staged: list[tuple[Path, Path]] = []
-
-    def path_for(self, target: Path) -> Path:
-        """A fresh temporary path in ``target``'s folder, to be renamed to ``target`` on commit."""
-        tmp = target.parent / f".{target.stem}.{secrets.token_hex(6)}.tmp{target.suffix}"
-        self._staged.append((tmp, target))
-        return tmp
-
-    def commit(self) -> None:
-        """Rename every staged file into place (each rename is atomic)."""
-        for tmp, target in self._staged:
-            os.replace(tmp, target)
-        self._staged.clear()
-
-    def discard(self) -> None:
-        """Remove the temporary files that exist."""
-        for tmp, _ in self._staged:
-            try:
-                os.unlink(tmp)
-            except FileNotFoundError:
-                pass
-        self._staged.clear()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, exc_type, exc, tb):
-        if exc_type is not None:
-            self.discard()
-        else:
-            self.commit()
-        return False
-
-
 # --------------------------------------------------------------------------------------------------
 # argument parsing
 # --------------------------------------------------------------------------------------------------

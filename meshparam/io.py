@@ -12,14 +12,13 @@ an output is never half-written.
 """
 from __future__ import annotations
 
-import os
 import re
-import secrets
 import struct
 from pathlib import Path
 
 import numpy as np
 
+from .atomic import write_atomic
 from .errors import MeshParamError, MeshReadError, MeshValidationError
 
 __all__ = ["SURFACE_FORMATS", "read_surface", "write_surface"]
@@ -125,20 +124,7 @@ def write_surface(path, V, F) -> None:
         raise MeshParamError(
             f"{path.name}: F indices must lie in [0, {len(V) - 1}], got [{F.min()}, {F.max()}]"
         )
-    directory = path.parent
-    tmp = directory / f".{path.name}.{secrets.token_hex(6)}.tmp"
-    try:
-        with open(tmp, "xb") as fh:
-            _WRITERS[ext](fh, V, F)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    write_atomic(path, lambda fh: _WRITERS[ext](fh, V, F))
 
 
 # --------------------------------------------------------------------------------------------------

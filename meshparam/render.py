@@ -13,12 +13,11 @@ matplotlib is an optional dependency (``pip install matplotlib``); it is importe
 """
 from __future__ import annotations
 
-import os
-import secrets
 from pathlib import Path
 
 import numpy as np
 
+from .atomic import write_atomic
 from .errors import BackendUnavailableError, MeshParamError
 from .geometry import face_areas, face_normals_unnormalized, signed_volume
 from .metrics import angle_distortion, folded_faces
@@ -161,19 +160,7 @@ def render_sphere_map(V, F, U, path, *, title: str | None = None, max_faces: int
         heading += f" (drawn: a random {max_faces} of the visible faces per panel)"
     fig.suptitle(heading, fontsize=11)
 
-    tmp = path.parent / f".{path.stem}.{secrets.token_hex(6)}.tmp.png"
-    try:
-        with open(tmp, "xb") as fh:
-            fig.savefig(fh, format="png", dpi=dpi)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    write_atomic(path, lambda fh: fig.savefig(fh, format="png", dpi=dpi))
     return path
 
 

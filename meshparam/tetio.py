@@ -18,12 +18,12 @@ from __future__ import annotations
 import logging
 import os
 import re
-import secrets
 import warnings
 from pathlib import Path
 
 import numpy as np
 
+from .atomic import atomic_path
 from .errors import MeshParamError, MeshReadError, MeshValidationError
 
 __all__ = ["TET_FORMATS", "read_tet_mesh", "write_tet_mesh"]
@@ -197,20 +197,9 @@ def write_tet_mesh(path, V, T, *, boundary_faces=None) -> None:
     if fmt != "gmsh22":
         cell_data = {}
     mesh = meshio.Mesh(V, cells, cell_data=cell_data)
-    tmp = path.parent / f".{path.stem}.{secrets.token_hex(6)}.tmp{path.suffix}"
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            meshio.write(tmp, mesh, file_format=fmt)
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    with atomic_path(path) as tmp, warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        meshio.write(tmp, mesh, file_format=fmt)
 
 
 # --------------------------------------------------------------------------------------------------
