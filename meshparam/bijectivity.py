@@ -13,6 +13,16 @@ from .maps.stereographic import inverse_stereographic, stereographic
 log = logging.getLogger(__name__)
 
 
+def face_dets(U: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """``det(p0, p1, p2)`` per face, shape (m,): ``n(t) . c(t)`` of App. B.1 with ``n`` unnormalised.
+
+    (With ``c = (p0 + p1 + p2) / 3`` each of the three products ``((p1 - p0) x (p2 - p0)) . p_k``
+    equals the determinant.) Its sign does not change when the vertices are rescaled onto the
+    sphere.
+    """
+    return np.einsum("ij,ij->i", U[F[:, 0]], np.cross(U[F[:, 1]], U[F[:, 2]]))
+
+
 def folded_faces(U: np.ndarray, F: np.ndarray, *, orientation: float = 1.0) -> np.ndarray:
     """Indices of the folded faces of a sphere map (App. B.1): ``orientation * n(t) . c(t) <= 0``.
 
@@ -29,9 +39,7 @@ def folded_faces(U: np.ndarray, F: np.ndarray, *, orientation: float = 1.0) -> n
     -------
     (k,) int array
     """
-    N = np.cross(U[F[:, 1]] - U[F[:, 0]], U[F[:, 2]] - U[F[:, 0]])
-    C = U[F].sum(axis=1)
-    return np.flatnonzero(orientation * np.einsum("ij,ij->i", N, C) <= 0)
+    return np.flatnonzero(orientation * face_dets(U, F) <= 0)
 
 
 def mean_value_weights(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:

@@ -3,24 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import corner_angles, face_areas, face_normals_unnormalized, signed_volume
-
-
-def folded_faces(U: np.ndarray, F: np.ndarray, *, orientation: float = 1.0) -> np.ndarray:
-    """Indices of folded faces of a sphere map (App. B.1): ``n(t) . c(t) <= 0``.
-
-    Parameters
-    ----------
-    U : (n, 3) float array
-        Vertices on the sphere.
-    F : (m, 3) int array
-    orientation : float
-        +1 when the faces of the input point outward, -1 when they point inward
-        (the map keeps the input's orientation, so its folds are counted relative to it).
-    """
-    N = face_normals_unnormalized(U, F)
-    C = U[F].mean(axis=1)
-    return np.flatnonzero(orientation * np.einsum("ij,ij->i", N, C) <= 0)
+from .bijectivity import folded_faces
+from .geometry import corner_angles, face_areas, signed_volume
 
 
 def angle_distortion(V: np.ndarray, F: np.ndarray, U: np.ndarray) -> np.ndarray:

@@ -20,7 +20,8 @@ import numpy as np
 from .atomic import write_atomic
 from .errors import BackendUnavailableError, MeshParamError
 from .geometry import face_areas, face_normals_unnormalized, signed_volume
-from .metrics import angle_distortion, folded_faces
+from .bijectivity import folded_faces
+from .metrics import angle_distortion
 
 __all__ = ["render_sphere_map", "matplotlib_available"]
 

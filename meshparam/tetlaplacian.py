@@ -243,6 +243,19 @@ class TetLaplacianPattern:
         self.diag_pos = pos[2 * ne:]
         self._elo, self._ehi = elo, ehi
 
+    def tet_pair_positions(self, T: np.ndarray) -> np.ndarray:
+        """Data position of entry ``(T[t, a], T[t, b])`` for every tet of ``T``, shape (k, 4, 4)."""
+        T = np.asarray(T, dtype=np.int64)
+        pos = np.empty((len(T), 4, 4), dtype=np.int64)
+        for a in range(4):
+            pos[:, a, a] = self.diag_pos[T[:, a]]
+        for e, (a, b) in enumerate(TET_EDGES):
+            ue = self.edge_of[:, e]
+            lo_first = T[:, a] < T[:, b]
+            pos[:, a, b] = np.where(lo_first, self.edge_pos[ue, 0], self.edge_pos[ue, 1])
+            pos[:, b, a] = np.where(lo_first, self.edge_pos[ue, 1], self.edge_pos[ue, 0])
+        return pos
+
     @property
     def n_edges(self) -> int:
         return int(self.edges.shape[0])

@@ -78,7 +78,7 @@ def test_planted_inversions_are_untangled():
     U[inner[:5]] += 0.25 * rng.standard_normal((5, 3))  # throw five interior vertices about
     assert inverted_tets(U, T) > 0
     R, its = refine_volume(U, T, np.abs(tet_volumes(Vn, T)), TetLaplacianPattern(T, n), boundary,
-                           max_iterations=30)
+                           boundary_faces=boundary_faces(T), max_iterations=30)
     assert its > 0
     assert inverted_tets(R, T) == 0
 

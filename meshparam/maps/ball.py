@@ -171,8 +171,8 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
     if method == "refined":
         t = time.perf_counter()
         vs = np.abs(tet_volumes(Vn, T_work))
-        g, n_gn = refine_volume(g, T_work, vs, pattern, fixed, max_iterations=gn_iterations, solver=solver,
-                                volume_tolerance=2e-3, history=history)
+        g, n_gn = refine_volume(g, T_work, vs, pattern, fixed, boundary_faces=Fb, max_iterations=gn_iterations,
+                                solver=solver, volume_tolerance=2e-3, history=history)
         left = int(inverted_tet_mask(g, T_work).sum())
         if left:
             log.warning("%s: %d inverted tets remain after the refinement", name, left)

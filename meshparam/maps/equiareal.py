@@ -12,7 +12,7 @@ from ..errors import NumericalError
 from ..geometry import face_areas
 from ..laplacian import stretch_corner_weights
 from ..solvers import SolverName
-from .area_newton import fold_count, normalized_stretch_energy, refine_equiareal
+from .area_newton import normalized_stretch_energy, refine_equiareal
 from .common import check_finite, orient_like_source, pick_backend, prepare_surface
 from .conformal import conformal_core
 from .result import MapResult
@@ -50,7 +50,7 @@ def sem_iterations(Vn, F, pattern, dsolver, U, *, orientation, max_iterations, t
         if not np.isfinite(En) or En > E:
             log.debug("SEM: energy rose (%.8g -> %.8g); step undone", E, En)
             break
-        if stop_on_fold and fold_count(Un, F, -parity * orientation) > 0:
+        if stop_on_fold and folded_faces(Un, F, orientation=-parity * orientation).size:
             log.debug("SEM: step folds faces; step undone")
             break
         parity = -parity
@@ -131,7 +131,8 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
                                             mobius=True, solver=solver, history=cem_history, timings=timings,
                                             backend=be)
     repaired = 0
-    history = [normalized_stretch_energy(U, F, face_areas(Vn, F))]
+    source_areas = face_areas(Vn, F)
+    history = [normalized_stretch_energy(U, F, source_areas)]
     t = time.perf_counter()
     if method == "paper":
         U, n_sem = sem_iterations(Vn, F, pattern, dsolver, U, orientation=orientation,
@@ -140,31 +141,28 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
         timings["sem"] = time.perf_counter() - t
         n_gn = 0
     else:
-        if folded_faces(U, F, orientation=orientation).size:
-            U, repaired = repair_sphere_folds(Vn, F, U, orientation=orientation)
+        U, repaired = repair_sphere_folds(Vn, F, U, orientation=orientation)
+        left = folded_faces(U, F, orientation=orientation).size
+        if left:
+            # the conformal factor underflowed (long protrusions): start from the convex
+            # combination map instead; the equiareal steps do not depend on the start's weights
+            log.info("%s: conformal start folds %d faces; using a uniform-weight start", name, left)
+            cem_history.clear()
+            U, pattern, dsolver, _ = conformal_core(V, F, Vn, orientation, max_iterations=cem_its, tolerance=1e-6,
+                                                    radius=1.5, mobius=True, solver=solver, history=cem_history,
+                                                    timings=timings, weights="uniform", pattern=pattern)
+            history[0] = normalized_stretch_energy(U, F, source_areas)
+            U, rep = repair_sphere_folds(Vn, F, U, orientation=orientation)
+            repaired += rep
             if folded_faces(U, F, orientation=orientation).size:
-                # the conformal factor underflowed (long protrusions): start from the convex
-                # combination map instead; the equiareal steps do not depend on the start's weights
-                log.info("%s: conformal start folds %d faces; using a uniform-weight start",
-                         name, folded_faces(U, F, orientation=orientation).size)
-                cem_history.clear()
-                U, pattern, dsolver, _ = conformal_core(V, F, Vn, orientation, max_iterations=cem_its,
-                                                        tolerance=1e-6, radius=1.5, mobius=True, solver=solver,
-                                                        history=cem_history, timings=timings, weights="uniform",
-                                                        pattern=pattern)
-                history[0] = normalized_stretch_energy(U, F, face_areas(Vn, F))
-                if folded_faces(U, F, orientation=orientation).size:
-                    U, rep = repair_sphere_folds(Vn, F, U, orientation=orientation)
-                    repaired += rep
-                if folded_faces(U, F, orientation=orientation).size:
-                    raise NumericalError(f"{name}: the conformal and the uniform-weight starts both have "
-                                         f"folded faces that the repair could not remove")
+                raise NumericalError(f"{name}: the conformal and the uniform-weight starts both have "
+                                     f"folded faces that the repair could not remove")
         U, n_sem = sem_iterations(Vn, F, pattern, dsolver, U, orientation=orientation,
                                   max_iterations=sem_iterations_max, tolerance=tolerance, radius=radius,
                                   stop_on_fold=True, history=history, backend=be)
         timings["sem"] = time.perf_counter() - t
         t = time.perf_counter()
-        U, n_gn = refine_equiareal(U, F, face_areas(Vn, F), pattern, orientation=orientation,
+        U, n_gn = refine_equiareal(U, F, source_areas, pattern, orientation=orientation,
                                    max_iterations=max_iterations, regularization=regularization,
                                    area_tolerance=area_tolerance, solver=solver, history=history)
         timings["gauss_newton"] = time.perf_counter() - t
