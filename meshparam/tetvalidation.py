@@ -23,6 +23,8 @@ from scipy.sparse.csgraph import connected_components
 
 from .errors import MeshParamError, MeshValidationError
 from .tetlaplacian import tet_dihedral_angles, tet_volumes
+from .validation import _component_sizes, _duplicates, _plural, _size_list
+from .validation import _inspect as _inspect_surface
 
 __all__ = ["TET_DEFECTS", "TET_FACES", "TetMeshInfo", "boundary_faces", "check_tet_mesh", "validate_tet_mesh"]
 
@@ -181,10 +183,6 @@ def boundary_faces(T) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------------------------------
-def _plural(k: int, one: str, many: str | None = None) -> str:
-    return f"{k} {one if k == 1 else (many or one + 's')}"
-
-
 def _no_repeat(T):
     return ((T[:, 0] != T[:, 1]) & (T[:, 0] != T[:, 2]) & (T[:, 0] != T[:, 3])
             & (T[:, 1] != T[:, 2]) & (T[:, 1] != T[:, 3]) & (T[:, 2] != T[:, 3]))
@@ -281,7 +279,7 @@ def _inspect(V, T, fix_orientation):
     tet_id = np.flatnonzero(distinct)
     Fall = T_or[tet_id][:, TET_FACES].reshape(-1, 3)
     order, group, counts = _group_faces(Fall, n)
-    defects += _duplicates(T[tet_id], tet_id)
+    defects += _duplicates(T[tet_id], tet_id, what="tet", defect="duplicate_tets")
     over = np.flatnonzero(counts > 2)
     if over.size:
         g = over[0]
@@ -299,7 +297,7 @@ def _inspect(V, T, fix_orientation):
             "boundary_components": None}
     blockers = {"duplicate_tets", "non_manifold_face", "components"}
     if not (blockers & {d for d, _ in defects}) and distinct.all():
-        defects += _boundary(bfaces, n, topo)
+        defects += _boundary(V, bfaces, n, topo)
     return _sorted(defects), topo, T_out
 
 
@@ -330,22 +328,6 @@ def _degenerate(T, vol, ok, distinct, zero):
              f"mean tet volume {mean:.3g})")]
 
 
-def _duplicates(Tt, tet_id):
-    S = np.sort(Tt, axis=1)
-    order = np.lexsort((S[:, 3], S[:, 2], S[:, 1], S[:, 0]))
-    Ss = S[order]
-    same = np.r_[False, (Ss[1:] == Ss[:-1]).all(axis=1)]
-    if not same.any():
-        return []
-    group_first = order[~same][np.cumsum(~same) - 1]
-    dup = np.flatnonzero(same)
-    later = order[dup]
-    j = int(np.argmin(later))
-    return [("duplicate_tets", f"{_plural(dup.size, 'tet')} {'repeats' if dup.size == 1 else 'repeat'} the vertex "
-             f"set of an earlier tet (first: tet {tet_id[later[j]]} repeats tet {tet_id[group_first[dup[j]]]}, "
-             f"vertices {tuple(S[later[j]].tolist())})")]
-
-
 def _components(group, order, m):
     """Components of the tets (rows of the face list are 4 per tet) linked through shared faces."""
     gs = group[order]
@@ -355,67 +337,34 @@ def _components(group, order, m):
     n_comp, lab = connected_components(g, directed=False)
     if n_comp <= 1:
         return n_comp, ""
-    sizes = sorted(np.bincount(lab).tolist(), reverse=True)
-    shown = ", ".join(map(str, sizes[:5])) + (", ..." if len(sizes) > 5 else "")
+    sizes = np.sort(np.bincount(lab))[::-1]
     return n_comp, (f"{n_comp} connected components (tets joined through faces), expected 1 "
-                    f"(tets per component: {shown})")
+                    f"(tets per component: {_size_list(sizes)})")
 
 
-def _boundary(F, n, topo):
-    """Defects of the boundary surface ``F`` (outward triangles); fills the boundary figures of ``topo``."""
+#: Surface defects (meshparam.validation) that make a boundary non-manifold.
+_NON_MANIFOLD = ("non_manifold_edge", "open_boundary", "non_manifold_vertex", "inconsistent_orientation")
+
+
+def _boundary(V, F, n, topo):
+    """Defects of the boundary surface ``F`` (outward triangles); fills the boundary figures of ``topo``.
+
+    The surface checks are those of :mod:`meshparam.validation` (the interior vertices, referenced by
+    no boundary face, are not a boundary defect).
+    """
+    found, surface = _inspect_surface(V, F)
+    found = dict(found)
     defects = []
-    m = len(F)
-    tail = F.ravel()
-    head = F[:, [1, 2, 0]].ravel()
-    lo, hi = np.minimum(tail, head), np.maximum(tail, head)
-    keys, edge_of, ecount = np.unique(lo * n + hi, return_inverse=True, return_counts=True)
-    edge_of = edge_of.ravel()
-
-    # components of the boundary surface (vertex-connected)
-    g = sp.coo_matrix((np.ones(tail.size), (tail, head)), shape=(n, n))
-    _, lab = connected_components(g, directed=False)
-    face_lab = lab[F[:, 0]]
-    comp_labels, comp_sizes = np.unique(face_lab, return_counts=True)
-    topo["boundary_components"] = int(comp_labels.size)
-    if comp_labels.size > 1:
-        sizes = sorted(comp_sizes.tolist(), reverse=True)
-        shown = ", ".join(map(str, sizes[:5])) + (", ..." if len(sizes) > 5 else "")
-        defects.append(("boundary_components", f"{comp_labels.size} boundary components (interior cavity?), "
-                        f"expected 1 (boundary faces per component: {shown})"))
-
-    # manifoldness: every boundary edge in exactly two boundary faces, every vertex a single fan
-    problems = []
-    bad_edges = np.flatnonzero(ecount != 2)
-    if bad_edges.size:
-        e = bad_edges[0]
-        problems.append(f"{_plural(bad_edges.size, 'boundary edge')} not in exactly 2 boundary faces (first: edge "
-                        f"({keys[e] // n}, {keys[e] % n}) in {ecount[e]})")
-    by_edge = np.argsort(edge_of, kind="stable")
-    h = np.arange(3 * m)
-    nxt = (h // 3) * 3 + (h % 3 + 1) % 3  # corner at the head of half-edge h
-    at_lo = np.where(tail < head, h, nxt)
-    at_hi = np.where(tail < head, nxt, h)
-    a, b = by_edge[:-1], by_edge[1:]
-    link = edge_of[a] == edge_of[b]
-    a, b = a[link], b[link]
-    cg = sp.coo_matrix((np.ones(2 * a.size), (np.r_[at_lo[a], at_hi[a]], np.r_[at_lo[b], at_hi[b]])),
-                       shape=(3 * m, 3 * m))
-    n_fans, fan = connected_components(cg, directed=False)
-    pairs = np.unique(tail * n_fans + fan)
-    fans = np.bincount(pairs // n_fans, minlength=n)
-    pinched = np.flatnonzero(fans > 1)
-    if pinched.size:
-        v = pinched[0]
-        problems.append(f"{_plural(pinched.size, 'pinched boundary vertex', 'pinched boundary vertices')} "
-                        f"(first: vertex {v}, {fans[v]} fans of boundary faces)")
+    sizes = _component_sizes(F, n)
+    topo["boundary_components"] = int(sizes.size)
+    if sizes.size > 1:
+        defects.append(("boundary_components", f"{sizes.size} boundary components (interior cavity?), expected 1 "
+                        f"(boundary faces per component: {_size_list(sizes)})"))
+    problems = [found[d] for d in _NON_MANIFOLD if d in found]
     if problems:
         defects.append(("boundary_not_manifold", "; ".join(problems)))
-
-    n_bv = int(np.unique(F).size)
-    chi = n_bv - int(keys.size) + m
-    if not problems and comp_labels.size == 1:
-        genus = (2 - chi) // 2
-        topo["boundary_genus"] = genus
-        if genus != 0:
-            defects.append(("boundary_genus", f"boundary genus {genus}, expected 0 (Euler characteristic {chi})"))
+    if surface is not None and surface["genus"] is not None:
+        topo["boundary_genus"] = surface["genus"]
+    if "genus" in found:
+        defects.append(("boundary_genus", f"boundary {found['genus']}"))
     return defects

@@ -224,9 +224,10 @@ def _inspect(V, F):
     topo = _edge_topology(Ft, face_id, n)
     defects += topo.pop("defects")
 
-    labels_count, comp_detail = _components(F, n)
-    if labels_count > 1:
-        defects.append(("components", comp_detail))
+    sizes = _component_sizes(F, n)
+    if sizes.size > 1:
+        defects.append(("components", f"{sizes.size} connected components, expected 1 (faces per component: "
+                        f"{_size_list(sizes)})"))
     used = np.bincount(F.ravel(), minlength=n) > 0
     if not used.all():
         free = np.flatnonzero(~used)
@@ -268,19 +269,24 @@ def _degenerate(V, F, finite, repeated):
              f"({int(repeated.sum())} with a repeated vertex; first: face {f0} {tuple(F[f0].tolist())}, {why})")]
 
 
-def _duplicates(Ft, face_id):
-    S = np.sort(Ft, axis=1)
-    order = np.lexsort((S[:, 2], S[:, 1], S[:, 0]))
+def _repeated_rows(A):
+    """Rows of ``A`` whose vertex set repeats an earlier row's: (later rows, their first copy, sorted A)."""
+    S = np.sort(A, axis=1)
+    order = np.lexsort(S.T[::-1])
     Ss = S[order]
     same = np.r_[False, (Ss[1:] == Ss[:-1]).all(axis=1)]
-    if not same.any():
+    group_first = order[~same][np.cumsum(~same) - 1]  # first row (smallest index) of each sorted row's group
+    return order[same], group_first[same], S
+
+
+def _duplicates(Ft, face_id, *, what="face", defect="duplicate_faces"):
+    """The duplicate-element defect of the elements ``Ft`` (rows ``face_id`` of the input)."""
+    later, earlier, S = _repeated_rows(Ft)
+    if not later.size:
         return []
-    group_first = order[~same][np.cumsum(~same) - 1]  # first face (smallest index) of each sorted row's group
-    dup_pos = np.flatnonzero(same)
-    later = order[dup_pos]
     k = int(np.argmin(later))
-    return [("duplicate_faces", f"{_plural(dup_pos.size, 'face')} {_verb(dup_pos.size, 'repeats', 'repeat')} the vertex set of an earlier face "
-             f"(first: face {face_id[later[k]]} repeats face {face_id[group_first[dup_pos[k]]]}, vertices "
+    return [(defect, f"{_plural(later.size, what)} {_verb(later.size, 'repeats', 'repeat')} the vertex set of an "
+             f"earlier {what} (first: {what} {face_id[later[k]]} repeats {what} {face_id[earlier[k]]}, vertices "
              f"{tuple(S[later[k]].tolist())})")]
 
 
@@ -343,13 +349,14 @@ def _edge_topology(Ft, face_id, n):
     return {"defects": defects, "n_edges": int(keys.size)}
 
 
-def _components(F, n):
+def _component_sizes(F, n):
+    """Faces per vertex-connected component of ``F``, largest first."""
     g = sp.coo_matrix((np.ones(F.size), (F.ravel(), F[:, [1, 2, 0]].ravel())), shape=(n, n))
     _, lab = connected_components(g, directed=False)
-    face_lab = lab[F[:, 0]]
-    _, sizes = np.unique(face_lab, return_counts=True)
-    if sizes.size <= 1:
-        return sizes.size, ""
-    top = sorted(sizes.tolist(), reverse=True)
-    shown = ", ".join(map(str, top[:5])) + (", ..." if len(top) > 5 else "")
-    return sizes.size, f"{sizes.size} connected components, expected 1 (faces per component: {shown})"
+    _, sizes = np.unique(lab[F[:, 0]], return_counts=True)
+    return np.sort(sizes)[::-1]
+
+
+def _size_list(sizes):
+    top = [int(x) for x in sizes[:5]]
+    return ", ".join(map(str, top)) + (", ..." if len(sizes) > 5 else "")

@@ -223,7 +223,7 @@ def test_cells_meeting_along_an_edge_are_not_manifold():
     cells[1, 1, 0] = False
     cells[0, 0, 0] = False  # cells (1, 0) and (0, 1) now meet only along the edge x = y = 1
     V, T = cube_grid(3, 3, 1, cells=cells)
-    err = rejected(V, T, "boundary_not_manifold", r"boundary edges? not in exactly 2 boundary faces.*in 4\)")
+    err = rejected(V, T, "boundary_not_manifold", r"edges? shared by more than 2 faces \(first: edge \(\d+, \d+\) shared by 4 faces")
     assert "boundary_genus" not in [d for d, _ in err.defects]
 
 
@@ -234,7 +234,7 @@ def test_cells_meeting_at_a_vertex_pinch_the_boundary():
     for c in [(1, 1, 1), (1, 1, 0), (2, 1, 0), (3, 1, 0), (3, 2, 0), (3, 2, 1), (3, 2, 2), (2, 2, 2)]:
         cells[c] = True
     V, T = cube_grid(4, cells=cells)
-    err = rejected(V, T, "boundary_not_manifold", r"^1 pinched boundary vertex \(first: vertex \d+, 2 fans")
+    err = rejected(V, T, "boundary_not_manifold", r"^1 pinched vertex whose faces form more than one fan \(first: vertex \d+, 2 fans")
     assert [d for d, _ in err.defects] == ["boundary_not_manifold"]
     v = int(err.detail.split("first: vertex ")[1].split(",")[0])
     assert np.allclose(V[v], [0.5, 0.5, 0.5])
