@@ -115,9 +115,16 @@ class Console:
 # --------------------------------------------------------------------------------------------------
 # argument parsing
 # --------------------------------------------------------------------------------------------------
-#: Element-work backend chosen by ``--backend`` for this run (``meshparam.backends``).
+#: Backends of the per-element work (``meshparam.backends``), for ``--backend``.
 BACKENDS = ("auto", "numpy", "opencl")
-_BACKEND = "auto"
+
+
+def _add_solver_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--solver", choices=SOLVERS, default="auto",
+                        help="sparse solver (auto: CHOLMOD when installed, else SciPy)")
+    parser.add_argument("--backend", choices=BACKENDS, default="auto",
+                        help="per-element work: numpy, opencl (PoCL or a GPU; exit 4 without a float64 device) "
+                             "or auto (OpenCL only for large work; env MESHPARAM_BACKEND overrides)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -154,11 +161,7 @@ def build_parser() -> argparse.ArgumentParser:
     sphere.add_argument("--algorithm", choices=ALGORITHMS, default=None,
                         help="equiareal only: refined (default; SEM then Gauss-Newton, fold-free) or "
                              "paper (Alg. 4.3 as published)")
-    sphere.add_argument("--solver", choices=SOLVERS, default="auto",
-                        help="sparse solver (auto: CHOLMOD when installed, else SciPy)")
-    sphere.add_argument("--backend", choices=BACKENDS, default="auto",
-                        help="per-element work: numpy, opencl (PoCL or a GPU; exit 4 without a float64 device) "
-                             "or auto (OpenCL only for large work; env MESHPARAM_BACKEND overrides)")
+    _add_solver_options(sphere)
     sphere.add_argument("--report", metavar="R.json",
                         help="write a JSON report (sizes, seconds, iterations, distortion); '-' for stdout")
     sphere.add_argument("--picture", metavar="P.png",
@@ -190,11 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
     ball.add_argument("--method", choices=BALL_METHODS, default="refined",
                       help="refined (default; Gauss-Newton with the boundary gliding on the sphere, no "
                            "inverted tet, no folded boundary face) or paper (Alg. 4.4 as published)")
-    ball.add_argument("--solver", choices=SOLVERS, default="auto",
-                      help="sparse solver (auto: CHOLMOD when installed, else SciPy)")
-    ball.add_argument("--backend", choices=BACKENDS, default="auto",
-                      help="per-element work: numpy, opencl (PoCL or a GPU; exit 4 without a float64 device) "
-                           "or auto (OpenCL only for large work; env MESHPARAM_BACKEND overrides)")
+    _add_solver_options(ball)
     ball.add_argument("--report", metavar="R.json",
                       help="write a JSON report (sizes, seconds per stage, iterations, volume distortion, "
                            "stretch factors, inverted tets); '-' for stdout")
@@ -267,8 +266,6 @@ def main(argv=None) -> int:
         parser.print_help(sys.stderr)
         return 2
     handler = _debug_logging() if debug else None
-    global _BACKEND
-    _BACKEND = getattr(args, "backend", "auto")
     try:
         if hasattr(args, "filters_handler"):
             return args.filters_handler(args, console)
@@ -353,7 +350,7 @@ def run_sphere(args, console: Console) -> int:
 
     info, seconds["validate"] = _validate(V, F, src.name, console)
     result, seconds["map"] = _map(V, F, method=args.method, algorithm=args.algorithm or "refined",
-                                  solver=solver, name=src.name, console=console)
+                                  solver=solver, backend=args.backend, name=src.name, console=console)
 
     with StagedOutputs() as staged:
         t = time.perf_counter()
@@ -639,7 +636,8 @@ def run_ball(args, console: Console) -> int:
                          f"{info.min_dihedral_deg:.3g}° {seconds['validate']:.2f} s")
         name = src.name
 
-    result, seconds["map"] = _ball_map(V, info, method=args.method, solver=solver, name=name, console=console)
+    result, seconds["map"] = _ball_map(V, info, method=args.method, solver=solver, backend=args.backend, name=name,
+                                       console=console)
 
     with StagedOutputs() as staged:
         if solid_path is not None:
@@ -718,12 +716,12 @@ def _ball_input_kind(src: Path) -> str:
                                   f"{', '.join(TET_FORMATS)} or closed surfaces {', '.join(SURFACE_FORMATS)}")
 
 
-def _ball_map(V, info, *, method: str, solver: str, name: str, console: Console):
+def _ball_map(V, info, *, method: str, solver: str, backend: str, name: str, console: Console):
     from .maps import ball
 
     console.progress(f"mapping: volume-preserving (VSEM {method}, solver {solver}) ...")
     t = time.perf_counter()
-    result = ball.ball_volume_preserving_map(V, info.T, method=method, solver=solver, backend=_BACKEND,
+    result = ball.ball_volume_preserving_map(V, info.T, method=method, solver=solver, backend=backend,
                                              validate=False, name=name, return_result=True)
     seconds = time.perf_counter() - t
     _check_ball_map(result, info.T, name=name)
@@ -932,16 +930,16 @@ def _validate(V, F, name: str, console: Console):
     return info, seconds
 
 
-def _map(V, F, *, method: str, algorithm: str, solver: str, name: str, console: Console):
+def _map(V, F, *, method: str, algorithm: str, solver: str, name: str, console: Console, backend: str = "auto"):
     from . import spherical_area_preserving_map, spherical_conformal_map
 
     console.progress(f"mapping: {_method_label(method, algorithm, solver)} ...")
     t = time.perf_counter()
     if method == "conformal":
-        result = spherical_conformal_map(V, F, solver=solver, backend=_BACKEND, validate=False, name=name,
+        result = spherical_conformal_map(V, F, solver=solver, backend=backend, validate=False, name=name,
                                          return_result=True)
     else:
-        result = spherical_area_preserving_map(V, F, method=algorithm, solver=solver, backend=_BACKEND,
+        result = spherical_area_preserving_map(V, F, method=algorithm, solver=solver, backend=backend,
                                                validate=False, name=name, return_result=True)
     seconds = time.perf_counter() - t
     _check_map(result, F, name=name, method=method)
