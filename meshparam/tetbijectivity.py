@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from .tetlaplacian import tet_volumes
-from .tetvalidation import boundary_faces
+from .tetvalidation import boundary_faces as _boundary_faces
 
 __all__ = ["INVERTED_VOLUME_RTOL", "inverted_tet_mask", "inverted_tets", "tet_volume_metrics"]
 
@@ -67,7 +67,7 @@ def inverted_tets(U, T, *, V=None, rtol: float = INVERTED_VOLUME_RTOL) -> int:
     return int(inverted_tet_mask(U, T, V=V, rtol=rtol).sum())
 
 
-def tet_volume_metrics(V, T, U, *, rtol: float = INVERTED_VOLUME_RTOL) -> dict:
+def tet_volume_metrics(V, T, U, *, rtol: float = INVERTED_VOLUME_RTOL, boundary_faces=None) -> dict:
     """Volume-distortion figures of the map ``V -> U`` (DESIGN.md section 4), as a JSON-ready dict.
 
     Parameters
@@ -78,6 +78,10 @@ def tet_volume_metrics(V, T, U, *, rtol: float = INVERTED_VOLUME_RTOL) -> dict:
         Positively oriented tets.
     U : (n, 3) float array
         Image of the vertices (e.g. in the unit ball).
+    rtol : float
+        See :data:`INVERTED_VOLUME_RTOL`.
+    boundary_faces : (kb, 3) int array, optional
+        The boundary triangles, if already known (else computed from ``T``).
 
     Returns
     -------
@@ -117,7 +121,7 @@ def tet_volume_metrics(V, T, U, *, rtol: float = INVERTED_VOLUME_RTOL) -> dict:
     sigma = np.where(np.isnan(sigma), np.inf, sigma)
     fin = np.isfinite(ratio)
     inv = inverted_tets(U, T, V=V, rtol=rtol)
-    bv = np.unique(boundary_faces(T))
+    bv = np.unique(_boundary_faces(T) if boundary_faces is None else boundary_faces)
     radius_err = float(np.abs(np.linalg.norm(U[bv], axis=1) - 1.0).max()) if bv.size else 0.0
     out = {
         "n_tets": k,

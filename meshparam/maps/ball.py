@@ -7,6 +7,7 @@ from typing import Literal
 
 import numpy as np
 
+from ..bijectivity import folded_faces
 from ..errors import MeshValidationError
 from ..solvers import DirichletSolver, SolverName
 from ..tetbijectivity import inverted_tet_mask, tet_volume_metrics
@@ -33,16 +34,15 @@ def normalize_solid(V: np.ndarray, T: np.ndarray):
     return (V - cent) * scale
 
 
-def scaled_stretch_energy(Vn: np.ndarray, T: np.ndarray, U: np.ndarray) -> float:
+def scaled_stretch_energy(vol_src: np.ndarray, T: np.ndarray, U: np.ndarray) -> float:
     """``|M| * (3/2) sum |f(tau)|^2 / |tau| / |f(M)|^2`` scaled to 1 for a volume-preserving map.
 
     This is the stretch energy (4.18) in closed form, ``(3/2) sum |f(tau)|^2 / |tau|``, divided by its
     lower bound ``(3/2) |f(M)|^2 / |M|`` (Cauchy-Schwarz): ``E - 1`` is the volume-weighted variance
     of the volume ratios, independent of units.
     """
-    vs = np.abs(tet_volumes(Vn, T))
     vf = np.abs(tet_volumes(U, T))
-    return float(vs.sum() * (vf * vf / vs).sum() / vf.sum() ** 2)
+    return float(vol_src.sum() * (vf * vf / vol_src).sum() / vf.sum() ** 2)
 
 
 def _regularized(data_pattern: TetLaplacianPattern, data: np.ndarray, graph: np.ndarray) -> np.ndarray:
@@ -106,17 +106,19 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
     if validate:
         info = validate_tet_mesh(V, T, name=name)
         T_work = np.asarray(info.T, dtype=np.int64)
+        Fb = info.boundary_faces
     else:
         T_work = np.asarray(T, dtype=np.int64)
         if (tet_volumes(V, T_work) < 0).all():
             T_work = T_work[:, [0, 1, 3, 2]]
+        Fb = boundary_faces(T_work)
     n = V.shape[0]
     Vn = normalize_solid(V, T_work)
+    vs = np.abs(tet_volumes(Vn, T_work))
     timings = {"prepare": time.perf_counter() - t0}
 
     # boundary: its equiareal sphere map (Alg. 4.4, step 3)
     t = time.perf_counter()
-    Fb = boundary_faces(T_work)
     bverts, Fb_local = np.unique(Fb, return_inverse=True)
     Fb_local = Fb_local.reshape(-1, 3)
     if bverts.size == n:
@@ -144,18 +146,18 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
 
     # the iteration (4.20)
     t = time.perf_counter()
-    Eg = scaled_stretch_energy(Vn, T_work, g)
+    Eg = scaled_stretch_energy(vs, T_work, g)
     history = [Eg]
     for _ in range(cap):
         data = _regularized(pattern, be.tet_stretch_laplacian_data(pattern, Vn, T_work, g), graph)
         f = dsolver.solve(data, fixed, g, what="VSEM iteration (4.20)")
-        Ef = scaled_stretch_energy(Vn, T_work, f)
+        Ef = scaled_stretch_energy(vs, T_work, f)
         if method == "refined":
             lam = 1.0
             while not (np.isfinite(Ef) and Ef < Eg) and lam > 1e-3:
                 lam *= 0.5
                 f = g + lam * (f - g)
-                Ef = scaled_stretch_energy(Vn, T_work, f)
+                Ef = scaled_stretch_energy(vs, T_work, f)
             if not (np.isfinite(Ef) and Ef < Eg):
                 break
         elif not np.isfinite(Ef):
@@ -170,7 +172,6 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
     n_gn = 0
     if method == "refined":
         t = time.perf_counter()
-        vs = np.abs(tet_volumes(Vn, T_work))
         g, n_gn = refine_volume(g, T_work, vs, pattern, fixed, boundary_faces=Fb, max_iterations=gn_iterations,
                                 solver=solver, volume_tolerance=2e-3, history=history)
         left = int(inverted_tet_mask(g, T_work).sum())
@@ -182,11 +183,8 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
     U = g
     if not return_result:
         return U
-    metrics = tet_volume_metrics(V, T_work, U)
-    from ..bijectivity import folded_faces
-
+    metrics = tet_volume_metrics(V, T_work, U, boundary_faces=Fb)
     metrics["boundary_folded_faces"] = int(folded_faces(U, Fb).size)
-    metrics["inverted_tets"] = int(inverted_tet_mask(U, T_work, V=V).sum())
     res = MapResult(U=U, method=f"ball-{method}", energy_history=history, iterations=len(history) - 1,
                     timings=timings, metrics=metrics,
                     info={"boundary": sphere.report(), "n_boundary_vertices": int(bverts.size),
