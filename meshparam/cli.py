@@ -53,7 +53,7 @@ from pathlib import Path
 
 from . import __version__
 from .atomic import StagedOutputs
-from .errors import BackendUnavailableError, MeshParamError, MeshReadError, MeshValidationError, NumericalError
+from .errors import BackendUnavailableError, MeshParamError, MeshReadError, MeshValidationError
 from .io import SURFACE_FORMATS, read_surface, write_surface
 from .tetio import TET_FORMATS, read_tet_mesh, write_tet_mesh
 from .tetrahedralize import DEFAULT_EDGE_LENGTH_FRACTION, DEFAULT_EPSILON, DEFAULT_MAX_FACES
@@ -724,7 +724,6 @@ def _ball_map(V, info, *, method: str, solver: str, backend: str, name: str, con
     result = ball.ball_volume_preserving_map(V, info.T, method=method, solver=solver, backend=backend,
                                              validate=False, name=name, return_result=True)
     seconds = time.perf_counter() - t
-    _check_ball_map(result, info.T, name=name)
     console.progress(f"  {result.iterations} iterations, {seconds:.2f} s")
     inverted = int(result.metrics.get("inverted_tets", 0))
     if inverted:
@@ -734,23 +733,6 @@ def _ball_map(V, info, *, method: str, solver: str, backend: str, name: str, con
     if folds:
         console.warning(f"{name}: {folds} boundary faces fold on the sphere")
     return result, seconds
-
-
-def _check_ball_map(result, T, *, name: str) -> None:
-    """Refuse a ball map with non-finite coordinates or one that collapsed (before anything is written)."""
-    import numpy as np
-
-    from .tetlaplacian import tet_volumes
-
-    U = np.asarray(result.U)
-    if not np.all(np.isfinite(U)):
-        raise NumericalError(f"{name}: the ball map has {int((~np.isfinite(U)).any(axis=1).sum())} "
-                             "vertices with non-finite coordinates")
-    image = float(np.abs(tet_volumes(U, T)).sum())
-    # a bijective map onto the unit ball fills it: an inscribed polyhedron has far more than 1% of its volume
-    if not image > 0.01 * 4.0 * np.pi / 3.0:
-        raise NumericalError(f"{name}: the ball map collapsed (its image has volume {image:.3g}, "
-                             f"the ball {4 * np.pi / 3:.4g})")
 
 
 def _solid_sizes(info) -> dict:
@@ -942,31 +924,12 @@ def _map(V, F, *, method: str, algorithm: str, solver: str, name: str, console: 
         result = spherical_area_preserving_map(V, F, method=algorithm, solver=solver, backend=backend,
                                                validate=False, name=name, return_result=True)
     seconds = time.perf_counter() - t
-    _check_map(result, F, name=name, method=method)
     console.progress(f"  {result.iterations} iterations, {seconds:.2f} s")
     folds = result.metrics.get("folded_faces", 0)
     if folds:
         console.warning(f"{name}: {folds} folded faces remain in the {method} map "
                         f"(repaired {result.repaired_faces}); the map is not bijective")
     return result, seconds
-
-
-def _check_map(result, F, *, name: str, method: str) -> None:
-    """Refuse a map with non-finite coordinates or one that collapsed (before anything is written)."""
-    import numpy as np
-
-    from .errors import NumericalError
-    from .geometry import face_areas
-
-    U = np.asarray(result.U)
-    if not np.all(np.isfinite(U)):
-        raise NumericalError(f"{name}: the {method} map has {int((~np.isfinite(U)).any(axis=1).sum())} "
-                             "vertices with non-finite coordinates")
-    area = float(face_areas(U, F).sum())
-    # a bijective map onto the unit sphere covers it: an inscribed polyhedron has area well above 1% of 4 pi
-    if not area > 0.01 * 4.0 * np.pi:
-        raise NumericalError(f"{name}: the {method} map collapsed (its image has area {area:.3g}, "
-                             f"the sphere {4 * np.pi:.4g})")
 
 
 def _method_label(method: str, algorithm, solver: str | None = None) -> str:

@@ -247,19 +247,19 @@ def test_unexpected_error_exit_1(tmp_path, capsys, monkeypatch, debug):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_collapsed_map_is_an_error(tmp_path, capsys, monkeypatch):
-    real = meshparam.spherical_conformal_map
+def test_numerically_degenerate_mesh_is_refused_without_output(tmp_path, capsys):
+    # the knight's own sphere image (faces down to 1e-13 area) makes CEM collapse: the library
+    # raises NumericalError, the CLI says so (exit 1) and writes nothing
+    from meshparam import spherical_conformal_map
+    from meshparam.io import read_surface, write_surface
 
-    def collapsing(V, F, **kwargs):
-        result = real(V, F, **kwargs)
-        result.U[:] = [0.0, 0.0, 1.0]
-        return result
-
-    monkeypatch.setattr(meshparam, "spherical_conformal_map", collapsing)
-    assert main(["sphere", str(SPOT), str(tmp_path / "out.obj"), "--quiet"]) == 1
+    V, F = read_surface(MESHES / "knight_1k.off")
+    src = tmp_path / "knight_sphere.obj"
+    write_surface(src, spherical_conformal_map(V, F), F)
+    out = tmp_path / "out.obj"
+    assert main(["sphere", str(src), str(out), "--quiet"]) == 1
     assert "collapsed" in capsys.readouterr().err
-    assert list(tmp_path.iterdir()) == []
-
+    assert not out.exists()
 
 def test_failure_while_writing_leaves_nothing(tmp_path, monkeypatch):
     import meshparam.render

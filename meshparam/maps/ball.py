@@ -12,7 +12,7 @@ from ..errors import MeshValidationError
 from ..solvers import DirichletSolver, SolverName
 from ..tetbijectivity import inverted_tet_mask, tet_volume_metrics
 from ..tetlaplacian import TetLaplacianPattern, tet_volumes
-from .common import check_finite, pick_backend
+from .common import check_ball_image, check_finite, pick_backend
 from .equiareal import spherical_area_preserving_map
 from .result import MapResult
 from .volume_newton import refine_volume
@@ -179,6 +179,7 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
             log.warning("%s: %d inverted tets remain after the refinement", name, left)
         check_finite(g, "VSEM refinement")
         timings["gauss_newton"] = time.perf_counter() - t
+    check_ball_image(g, T_work, f"{name}: ball map")
     timings["total"] = time.perf_counter() - t0
     U = g
     if not return_result:

@@ -41,7 +41,35 @@ def orient_like_source(U: np.ndarray, F: np.ndarray, orientation: float):
 def check_finite(U: np.ndarray, what: str):
     """Raise :class:`NumericalError` if ``U`` has non-finite entries."""
     if not np.all(np.isfinite(U)):
-        raise NumericalError(f"{what}: non-finite coordinates in the map")
+        bad = int((~np.isfinite(U)).any(axis=1).sum())
+        raise NumericalError(f"{what}: {bad} vertices with non-finite coordinates in the map")
+
+
+#: A map whose image covers less than this fraction of the sphere's area (ball's volume) has
+#: collapsed: the inscribed polyhedron of a bijective map covers far more.
+COLLAPSED_FRACTION = 0.01
+
+
+def check_sphere_image(U: np.ndarray, F: np.ndarray, what: str):
+    """Refuse a sphere map with non-finite coordinates or a collapsed image (:class:`NumericalError`)."""
+    from ..geometry import face_areas
+
+    check_finite(U, what)
+    area = float(face_areas(U, F).sum())
+    if not area > COLLAPSED_FRACTION * 4.0 * np.pi:
+        raise NumericalError(f"{what}: the map collapsed (its image has area {area:.3g}, the sphere "
+                             f"{4 * np.pi:.4g})")
+
+
+def check_ball_image(U: np.ndarray, T: np.ndarray, what: str):
+    """Refuse a ball map with non-finite coordinates or a collapsed image (:class:`NumericalError`)."""
+    from ..tetlaplacian import tet_volumes
+
+    check_finite(U, what)
+    volume = float(np.abs(tet_volumes(U, T)).sum())
+    if not volume > COLLAPSED_FRACTION * 4.0 * np.pi / 3.0:
+        raise NumericalError(f"{what}: the map collapsed (its image has volume {volume:.3g}, the ball "
+                             f"{4 * np.pi / 3:.4g})")
 
 
 #: ``backend="auto"`` uses OpenCL only when a map assembles at least this many element values in

@@ -11,7 +11,7 @@ from ..errors import NumericalError
 from ..geometry import face_areas
 from ..laplacian import LaplacianPattern, cotangent_corner_weights
 from ..solvers import DirichletSolver, SolverName
-from .common import check_finite, orient_like_source, pick_backend, prepare_surface
+from .common import check_finite, check_sphere_image, orient_like_source, pick_backend, prepare_surface
 from .mobius import mobius_balance
 from .result import MapResult
 from .stereographic import inverse_stereographic, inversion
@@ -220,6 +220,7 @@ def spherical_conformal_map(V, F, *, max_iterations: int = 5, tolerance: float =
         if left:
             raise NumericalError(f"{name}: {left} folded faces remain after the bijectivity repair "
                                  f"(of {repaired}); the conformal map is not bijective")
+    check_sphere_image(U, F, f"{name}: conformal map")
     timings["total"] = time.perf_counter() - t0
     if not return_result:
         return U

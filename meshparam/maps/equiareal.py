@@ -13,7 +13,7 @@ from ..geometry import face_areas
 from ..laplacian import stretch_corner_weights
 from ..solvers import SolverName
 from .area_newton import normalized_stretch_energy, refine_equiareal
-from .common import check_finite, orient_like_source, pick_backend, prepare_surface
+from .common import check_finite, check_sphere_image, orient_like_source, pick_backend, prepare_surface
 from .conformal import conformal_core
 from .result import MapResult
 from .stereographic import inverse_stereographic, inversion, stereographic
@@ -182,6 +182,7 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
         elif left:
             raise NumericalError(f"{name}: {left} folded faces remain after the bijectivity repair "
                                  f"(of {rep}); the equiareal map is not bijective")
+    check_sphere_image(U, F, f"{name}: equiareal map")
     timings["total"] = time.perf_counter() - t0
     if not return_result:
         return U
