@@ -14,7 +14,7 @@ from ..solvers import DirichletSolver, SolverName
 from .common import check_finite, check_sphere_image, orient_like_source, pick_backend, prepare_surface
 from .mobius import mobius_balance
 from .result import MapResult
-from .stereographic import inverse_stereographic, inversion
+from .stereographic import inverse_stereographic, inversion, outer_set
 
 log = logging.getLogger(__name__)
 
@@ -81,10 +81,7 @@ def cem_iterations(Vn, F, pattern, solver, L_data, *, max_iterations, tolerance,
     for k in range(max_iterations):
         hi = inversion(h)
         if k < 2:
-            fx = np.abs(hi) >= radius
-            if fx.sum() < 3:  # everything inside the radius: keep the three outermost points fixed
-                fx[np.argsort(np.abs(hi))[-3:]] = True
-            frozen.append(fx)
+            frozen.append(outer_set(hi, radius))
         fixed = frozen[k % 2]
         X = solver.solve(L_data, fixed, np.column_stack([hi.real, hi.imag]), reuse=("cem", k % 2),
                          what="CEM iteration (4.4)")

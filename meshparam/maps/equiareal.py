@@ -16,7 +16,7 @@ from .area_newton import normalized_stretch_energy, refine_equiareal
 from .common import check_finite, check_sphere_image, orient_like_source, pick_backend, prepare_surface
 from .conformal import conformal_core
 from .result import MapResult
-from .stereographic import inverse_stereographic, inversion, stereographic
+from .stereographic import inverse_stereographic, inversion, outer_set, stereographic
 
 log = logging.getLogger(__name__)
 
@@ -40,9 +40,7 @@ def sem_iterations(Vn, F, pattern, dsolver, U, *, orientation, max_iterations, t
         data = (backend.surface_stretch_laplacian_data(pattern, Vn, F, U) if backend is not None
                 else pattern.assemble_data(stretch_corner_weights(Vn, F, U)))
         hi = inversion(h)
-        fixed = np.abs(hi) >= radius
-        if fixed.sum() < 3:  # everything inside the radius: keep the three outermost points fixed
-            fixed[np.argsort(np.abs(hi))[-3:]] = True
+        fixed = outer_set(hi, radius)
         X = dsolver.solve(data, fixed, np.column_stack([hi.real, hi.imag]), what="SEM iteration (4.10)")
         hn = X[:, 0] + 1j * X[:, 1]
         Un = inverse_stereographic(hn)

@@ -28,6 +28,18 @@ def inverse_stereographic(h: np.ndarray) -> np.ndarray:
     return U
 
 
+def outer_set(h: np.ndarray, radius: float) -> np.ndarray:
+    """The index set ``B = {i : |h_i| >= r}`` of (4.4) and (4.10), as a mask.
+
+    Never fewer than three points: when everything lies inside the radius, the three outermost
+    are kept fixed (an empty ``B`` would leave the closed-surface Laplacian singular).
+    """
+    fixed = np.abs(h) >= radius
+    if fixed.sum() < 3:
+        fixed[np.argsort(np.abs(h))[-3:]] = True
+    return fixed
+
+
 def inversion(h: np.ndarray) -> np.ndarray:
     """Inversion ``z -> 1 / conj(z)`` (= ``diag(|h|)^-2 h``), a reflection z -> -z of the sphere."""
     a2 = np.abs(h) ** 2
