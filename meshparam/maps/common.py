@@ -24,9 +24,10 @@ def prepare_surface(V, F, *, validate: bool, name: str):
     if validate:
         from ..validation import validate_surface
 
-        validate_surface(V, F, name=name)
+        orientation = float(validate_surface(V, F, name=name).orientation)
+    else:
+        orientation = 1.0 if signed_volume(V, F) >= 0 else -1.0
     Vn, _, _ = normalize_surface(V, F)
-    orientation = 1.0 if signed_volume(V, F) >= 0 else -1.0
     return V, F, Vn, orientation
 
 
