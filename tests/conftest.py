@@ -1,12 +1,27 @@
-"""Shared fixtures: synthetic meshes built here (no files) and the shared dev-mesh folder."""
+"""Shared fixtures: synthetic meshes built here (no files) and the shared dev-mesh folder.
+
+The real meshes users feed this program live in ``../shared/meshes`` (beside the repository, as in
+CI); every test that reads one resolves it through :data:`MESHES` / :data:`TET_MESHES`. Outside CI a
+missing folder skips those tests; under CI (``CI`` set) it is an error, so a run cannot pass by
+skipping every real-mesh test.
+"""
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 MESHES = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
+TET_MESHES = MESHES / "tet"
+needs_meshes = pytest.mark.skipif(not MESHES.is_dir(), reason=f"test meshes not found at {MESHES}")
+
+
+def pytest_sessionstart(session):
+    if os.environ.get("CI") and not MESHES.is_dir():
+        raise pytest.UsageError(f"CI run without the shared dev meshes at {MESHES}: every test that reads a "
+                                f"real mesh would be skipped")
 
 
 def icosphere(level: int = 3):

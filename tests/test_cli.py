@@ -16,11 +16,11 @@ import meshparam
 from meshparam.cli import main
 from meshparam.io import read_surface, write_surface
 
-MESHES = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
+from conftest import MESHES, needs_meshes
+
 REPO = Path(__file__).resolve().parents[1]
 SPOT = Path(str(files("meshparam.data") / "spot.obj"))
 KNIGHT = MESHES / "knight_1k.off"
-needs_meshes = pytest.mark.skipif(not MESHES.is_dir(), reason=f"test meshes not found at {MESHES}")
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 REPORT_KEYS = {"meshparam_version", "input", "output", "n_vertices", "n_faces", "method", "algorithm",

@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 
 import meshparam
-from conftest import icosphere
 from meshparam.cli import main
 from meshparam.errors import BackendUnavailableError
 from meshparam.geometry import signed_volume
@@ -23,10 +22,10 @@ from meshparam.tetio import read_tet_mesh
 from meshparam.tetlaplacian import tet_volumes
 from meshparam.tetvalidation import boundary_faces, validate_tet_mesh
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
-TET_MESHES = SHARED / "meshes" / "tet"
+from conftest import MESHES, TET_MESHES, icosphere
+
 SPOT_TET = TET_MESHES / "spot_tet.mesh"
-BAD_SURFACE = SHARED / "meshes" / "bad_fertility_genus4.off"
+BAD_SURFACE = MESHES / "bad_fertility_genus4.off"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 BALL_REPORT_KEYS = {"meshparam_version", "command", "input", "input_kind", "output", "solid", "n_vertices",
                     "n_tets", "n_boundary_vertices", "n_boundary_faces", "method", "solver", "seconds",

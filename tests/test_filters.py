@@ -31,7 +31,8 @@ from meshparam.geometry import signed_volume  # noqa: E402
 from meshparam.io import read_surface  # noqa: E402
 from meshparam.validation import validate_surface  # noqa: E402
 
-MESHES = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
+from conftest import MESHES
+
 SPOT = MESHES / "spot.obj"
 BUNNY = MESHES / "bad_bunny_scan_holes.obj"
 FERTILITY = MESHES / "bad_fertility_genus4.off"

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import os
 import struct
-from pathlib import Path
 
 import igl
 import numpy as np
@@ -13,8 +12,8 @@ import meshparam.io as mio
 from meshparam.errors import MeshParamError, MeshReadError, MeshValidationError
 from meshparam.io import SURFACE_FORMATS, read_surface, write_surface
 
-MESHES = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
-needs_meshes = pytest.mark.skipif(not MESHES.is_dir(), reason=f"test meshes not found at {MESHES}")
+from conftest import MESHES, needs_meshes
+
 
 
 def octahedron():

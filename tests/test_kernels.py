@@ -20,7 +20,7 @@ from meshparam.backends import gather, get_backend, numpy_backend
 from meshparam.errors import BackendUnavailableError, MeshParamError
 from meshparam.geometry import face_areas
 from meshparam.laplacian import (COT_CLAMP, LaplacianPattern, cotangent_corner_weights,
-                                 cotangent_laplacian, cotangents, stretch_corner_weights,
+                                 cotangent_laplacian, stretch_corner_weights,
                                  stretch_laplacian)
 from meshparam.tetbijectivity import tet_volume_metrics
 from meshparam.tetlaplacian import (TetLaplacianPattern, tet_cotangent_edge_weights,

@@ -11,8 +11,8 @@ from meshparam.errors import MeshParamError, MeshValidationError
 from meshparam.io import read_surface
 from meshparam.validation import DEFECTS, SurfaceInfo, check_surface, validate_surface
 
-MESHES = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
-needs_meshes = pytest.mark.skipif(not MESHES.is_dir(), reason=f"test meshes not found at {MESHES}")
+from conftest import MESHES, icosphere, needs_meshes
+
 
 
 # ---------------------------------------------------------------------------- meshes built here
@@ -24,13 +24,7 @@ def octahedron():
 
 
 def icosahedron():
-    t = (1 + 5 ** 0.5) / 2
-    V = np.array([[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t],
-                  [0, -1, -t], [0, 1, -t], [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]], dtype=float)
-    F = np.array([[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4],
-                  [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8],
-                  [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]], dtype=np.int64)
-    return V, F
+    return icosphere(0)
 
 
 def tetrahedron(offset=(0.0, 0.0, 0.0), first=0):
@@ -85,7 +79,8 @@ def test_icosahedron_valid_and_inward_orientation_detected():
     inward = validate_surface(V, F[:, ::-1])
     assert inward.orientation == -1
     assert inward.signed_volume == pytest.approx(-out.signed_volume)
-    assert out.signed_volume == pytest.approx(5 * (3 + 5 ** 0.5) / 12 * 2 ** 3)  # edge length 2
+    a = np.linalg.norm(V[0] - V[1])  # edge length of the icosahedron
+    assert out.signed_volume == pytest.approx(5 * (3 + 5 ** 0.5) / 12 * a ** 3)
 
 
 def test_sliver_is_accepted_not_degenerate():

@@ -5,12 +5,11 @@ Every generator returns positively oriented tets (``det[p1 - p0, p2 - p0, p3 - p
 from __future__ import annotations
 
 from itertools import permutations
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-TET_MESHES = Path(__file__).resolve().parents[1].parent / "shared" / "meshes" / "tet"
+from conftest import TET_MESHES  # noqa: E402 - the one place the shared folder is resolved
 
 
 def shared_tet(name: str):
