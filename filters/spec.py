@@ -232,10 +232,6 @@ class Parameter:
             return self.check(filter_name, pymeshlab.PureValue(float(value)))
         return self.check(filter_name, value)
 
-    def signature_text(self) -> str:
-        """``name: type = default`` for tables."""
-        return f"{self.name}: {self.type_text} = {format_value(self.default)}"
-
 
 def parse_length(filter_name: str, parameter: str, text: str):
     """``"5%"`` -> ``PercentageValue(5)``; ``"0.02"`` -> ``PureValue(0.02)``."""

@@ -58,7 +58,7 @@ def dirichlet_energy(data_pattern, data: np.ndarray, U: np.ndarray) -> float:
 
 
 def cem_iterations(Vn, F, pattern, solver, L_data, *, max_iterations, tolerance, radius, history):
-    """Run Alg. 4.1 then the iteration (4.4) of Alg. 4.2; return the sphere map and its h."""
+    """Run Alg. 4.1 then the iteration (4.4) of Alg. 4.2; return the sphere map."""
     n = Vn.shape[0]
     face = F[most_regular_face(Vn, F)]
     fixed = np.zeros(n, dtype=bool)
@@ -99,7 +99,7 @@ def cem_iterations(Vn, F, pattern, solver, L_data, *, max_iterations, tolerance,
         delta, Eg = Eg - Ef, Ef
         if delta <= tolerance:
             break
-    return g, h
+    return g
 
 
 def conformal_core(V, F, Vn, orientation, *, max_iterations, tolerance, radius, mobius, solver, history, timings,
@@ -121,7 +121,7 @@ def conformal_core(V, F, Vn, orientation, *, max_iterations, tolerance, radius, 
     dsolver = DirichletSolver(pattern, solver=solver)
     timings["laplacian"] = time.perf_counter() - t
     t = time.perf_counter()
-    U, _ = cem_iterations(Vn, F, pattern, dsolver, L_data, max_iterations=max_iterations,
+    U = cem_iterations(Vn, F, pattern, dsolver, L_data, max_iterations=max_iterations,
                           tolerance=tolerance, radius=radius, history=history)
     check_finite(U, "CEM")
     timings["cem"] = time.perf_counter() - t

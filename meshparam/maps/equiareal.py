@@ -21,7 +21,7 @@ from .stereographic import inverse_stereographic, inversion, outer_set, stereogr
 log = logging.getLogger(__name__)
 
 
-def sem_iterations(Vn, F, pattern, dsolver, U, *, orientation, max_iterations, tolerance, radius,
+def sem_iterations(Vn, F, pattern, dsolver, U, *, source_areas, orientation, max_iterations, tolerance, radius,
                    stop_on_fold, history, backend=None):
     """The fixed-point iteration (4.10) of Alg. 4.3 from the sphere map ``U``.
 
@@ -31,7 +31,7 @@ def sem_iterations(Vn, F, pattern, dsolver, U, *, orientation, max_iterations, t
     step that folds a face is undone too. Returns the map (orientation of ``U``) and the
     number of accepted iterations.
     """
-    s = face_areas(Vn, F)
+    s = source_areas
     h = stereographic(U)
     E = normalized_stretch_energy(U, F, s)
     parity = 1.0
@@ -133,7 +133,7 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
     history = [normalized_stretch_energy(U, F, source_areas)]
     t = time.perf_counter()
     if method == "paper":
-        U, n_sem = sem_iterations(Vn, F, pattern, dsolver, U, orientation=orientation,
+        U, n_sem = sem_iterations(Vn, F, pattern, dsolver, U, source_areas=source_areas, orientation=orientation,
                                   max_iterations=max_iterations, tolerance=tolerance, radius=radius,
                                   stop_on_fold=False, history=history, backend=be)
         timings["sem"] = time.perf_counter() - t
@@ -155,7 +155,7 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
             if folded_faces(U, F, orientation=orientation).size:
                 raise NumericalError(f"{name}: the conformal and the uniform-weight starts both have "
                                      f"folded faces that the repair could not remove")
-        U, n_sem = sem_iterations(Vn, F, pattern, dsolver, U, orientation=orientation,
+        U, n_sem = sem_iterations(Vn, F, pattern, dsolver, U, source_areas=source_areas, orientation=orientation,
                                   max_iterations=sem_iterations_max, tolerance=tolerance, radius=radius,
                                   stop_on_fold=True, history=history, backend=be)
         timings["sem"] = time.perf_counter() - t
