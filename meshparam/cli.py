@@ -214,6 +214,11 @@ def build_parser() -> argparse.ArgumentParser:
     from .filters.cli import add_subcommands as add_filter_subcommands
 
     add_filter_subcommands(sub, parents=[common])
+
+    # the applications of Sec. 7: partition, hollow (meshparam.cli_apps)
+    from .cli_apps import add_subcommands as add_app_subcommands
+
+    add_app_subcommands(sub, parents=[common], cli=sys.modules[__name__])
     return parser
 
 
@@ -269,6 +274,8 @@ def main(argv=None) -> int:
     try:
         if hasattr(args, "filters_handler"):
             return args.filters_handler(args, console)
+        if hasattr(args, "handler"):
+            return args.handler(args, console)
         if args.command == "sphere":
             return run_sphere(args, console)
         if args.command == "tetrahedralize":

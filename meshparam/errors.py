@@ -71,3 +71,18 @@ class BackendUnavailableError(MeshParamError):
     """A requested backend (e.g. OpenCL, CHOLMOD) is not installed or has no usable device."""
 
     exit_code = 4
+
+
+class ParameterError(MeshParamError):
+    """An option's value is outside its valid range: the message names the option, the value and the range."""
+
+    exit_code = 2
+
+    def __init__(self, option: str, value, expected: str):
+        self.option = option
+        self.value = value
+        self.expected = expected
+        super().__init__(f"{option}={value!r}: expected {expected}")
+
+    def __reduce__(self):
+        return _restore_error, (type(self), self.args, self.__dict__)

@@ -1,0 +1,209 @@
+"""Hollowing a solid for 3D printing through its volume-preserving ball map (Sec. 7.2)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import ParameterError
+from ..tetvalidation import boundary_faces
+from .common import mapped_solid
+from .cutting import LevelCutMesh
+
+__all__ = ["hollow_shell", "Hollow"]
+
+
+@dataclass
+class Hollow:
+    """A shell: the solid minus the preimage of a concentric ball.
+
+    Attributes
+    ----------
+    shell : (V, F)
+        The printable surface: the solid's boundary (outward) and the inner wall (facing the
+        cavity), one vertex set, closed and consistently oriented.
+    cavity : (V, F)
+        The inner wall alone, oriented outward from the cavity.
+    shell_solid : (V, T)
+        The shell's tets.
+    capacity : float
+        Cavity volume / solid volume, as built.
+    requested_capacity : float or None
+    requested_thickness : float or None
+    radius : float
+        Radius of the concentric sphere in the ball whose preimage is the inner wall.
+    thickness : dict
+        Distance from each inner-wall vertex to the outer surface: ``min``, ``p5``, ``median``,
+        ``mean``, ``max``; and ``min_outer_to_inner`` (outer vertices to the inner wall).
+    """
+
+    shell: tuple
+    cavity: tuple
+    shell_solid: tuple
+    capacity: float
+    radius: float
+    thickness: dict
+    requested_capacity: float | None = None
+    requested_thickness: float | None = None
+    balanced: bool = True
+    volume: float = 0.0
+    cut_tets: int = 0
+    map_seconds: float = 0.0
+    map_metrics: dict | None = None
+    searches: list = field(default_factory=list)
+
+    @property
+    def min_thickness(self) -> float:
+        """Thinnest wall found: the smaller of the two vertex-to-surface distances."""
+        return float(min(self.thickness["min"], self.thickness["min_outer_to_inner"]))
+
+
+def hollow_shell(V, T, U=None, *, capacity: float | None = None, thickness: float | None = None,
+                 balance: bool = True, name: str = "mesh", method: str = "refined", solver: str = "auto",
+                 backend: str = "auto") -> Hollow:
+    """Hollow a solid to a shell whose cavity holds ``capacity`` of its volume (Sec. 7.2, Fig. 7.2).
+
+    Parameters
+    ----------
+    V : (n, 3) float array
+    T : (k, 4) int array
+        A solid with one genus-0 boundary.
+    U : (n, 3) float array, optional
+        Its ball map, bijective; computed with VSEM when omitted.
+    capacity : float, optional
+        Cavity volume over solid volume, in (0, 1). The default when neither this nor
+        ``thickness`` is given: 0.63, the paper's figure.
+    thickness : float, optional
+        Instead of ``capacity``: the thinnest wall wanted, in the solid's units; the largest
+        cavity whose wall is nowhere thinner is built (bisection on the sphere's radius).
+    balance : bool
+        True (default): the sphere's radius is set so that the cavity's volume *in the solid* is
+        exactly ``capacity`` (to round-off); False: radius ``capacity ** (1/3)``, as the paper
+        does, so the achieved capacity shows the map's volume distortion.
+
+    Returns
+    -------
+    Hollow
+
+    Raises
+    ------
+    ParameterError
+        Both or an out-of-range ``capacity``/``thickness``, or a ``thickness`` no cavity allows.
+    MeshValidationError
+        Invalid solid, or a map that inverts tets.
+
+    Notes
+    -----
+    A volume-preserving map sends the ball of radius ``r`` to a region holding ``r^3`` of the
+    solid, so the inner wall is the preimage of the sphere ``|y| = capacity^(1/3)``. It is cut out
+    of the solid's own tets along the piecewise-linear interpolant of ``|f|^2`` (one planar piece
+    per tet, :class:`meshparam.apps.cutting.LevelCutMesh`): the wall is a closed surface strictly
+    inside the solid (boundary vertices have ``|f| = 1``), it meets the outer surface nowhere, and
+    no two of its triangles cross. The shell is the set of pieces outside it, and its boundary is
+    the outer surface plus the inner wall, reversed.
+    """
+    if capacity is not None and thickness is not None:
+        raise ParameterError("thickness", thickness, "either capacity or thickness, not both")
+    if thickness is None:
+        capacity = 0.63 if capacity is None else capacity
+        if isinstance(capacity, bool) or not isinstance(capacity, (int, float, np.floating)) \
+                or not 0.0 < float(capacity) < 1.0:
+            raise ParameterError("capacity", capacity, "a number strictly between 0 and 1")
+        capacity = float(capacity)
+    elif isinstance(thickness, bool) or not isinstance(thickness, (int, float, np.floating)) \
+            or not np.isfinite(thickness) or thickness <= 0:
+        raise ParameterError("thickness", thickness, "a positive length in the solid's units")
+
+    solid = mapped_solid(V, T, U, name=name, method=method, solver=solver, backend=backend)
+    outer = boundary_faces(solid.T)
+    total = LevelCutMesh(solid.V, solid.U, solid.T).region_volume(None)
+    searches = []
+    if thickness is None:
+        level, mesh, cut = _shell_for_capacity(solid, capacity, total, balance)
+    else:
+        level, mesh, cut, searches = _shell_for_thickness(solid, outer, float(thickness), total, name)
+    shell = mesh.region_surface(1)
+    cavity = mesh.region_surface(0)
+    built = mesh.region_volume(0) / total
+    stats = _thickness(cavity[0], solid.V, outer, shell, cavity)
+    return Hollow(shell=shell, cavity=cavity, shell_solid=mesh.region_solid(1), capacity=float(built),
+                  radius=float(np.sqrt(level)), thickness=stats, requested_capacity=capacity,
+                  requested_thickness=None if thickness is None else float(thickness), balanced=bool(balance),
+                  volume=total, cut_tets=cut, map_seconds=solid.map_seconds, map_metrics=solid.map_metrics,
+                  searches=searches)
+
+
+def _carve(solid, level):
+    mesh = LevelCutMesh(solid.V, solid.U, solid.T)
+    field = np.einsum("ij,ij->i", solid.U, solid.U)
+    cut = mesh.cut(field, level, above=1, below=0)
+    return mesh, cut
+
+
+def _capacity_level(solid, capacity, total):
+    """Squared radius whose preimage encloses ``capacity`` of the solid's volume."""
+    probe = LevelCutMesh(solid.V, solid.U, solid.T)
+    field = np.einsum("ij,ij->i", solid.U, solid.U)
+    return probe.level_for_volume(field, (1.0 - capacity) * total, None, bracket=(0.0, float(field.max())))
+
+
+def _shell_for_capacity(solid, capacity, total, balance):
+    if balance:
+        level = _capacity_level(solid, capacity, total)
+    else:
+        level = capacity ** (2.0 / 3.0)
+    mesh, cut = _carve(solid, level)
+    return level, mesh, cut
+
+
+def _shell_for_thickness(solid, outer, thickness, total, name):
+    """Largest cavity with no wall thinner than ``thickness``: bisection on the squared radius."""
+    searches = []
+
+    def wall(level):
+        mesh, cut = _carve(solid, level)
+        shell, cavity = mesh.region_surface(1), mesh.region_surface(0)
+        thin = _thickness(cavity[0], solid.V, outer, shell, cavity)
+        value = min(thin["min"], thin["min_outer_to_inner"])
+        searches.append({"radius": float(np.sqrt(level)), "capacity": mesh.region_volume(0) / total,
+                         "min_thickness": float(value)})
+        return value, mesh, cut
+
+    # the smallest cavity tried holds 0.1 % of the volume: smaller ones shrink to a few tets
+    lo = _capacity_level(solid, 1e-3, total)
+    hi = _capacity_level(solid, 1.0 - 1e-3, total)
+    value, mesh, cut = wall(lo)
+    if value < thickness:
+        raise ParameterError("thickness", thickness,
+                             f"at most {value:.6g} for {name}: even a cavity of capacity "
+                             f"{searches[-1]['capacity']:.3g} leaves a wall that thin")
+    best = (lo, mesh, cut)
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        value, mesh, cut = wall(mid)
+        if value >= thickness:
+            lo, best = mid, (mid, mesh, cut)
+        else:
+            hi = mid
+        if hi - lo < 1e-4 * hi:
+            break
+    return best[0], best[1], best[2], searches
+
+
+def _thickness(inner_vertices, V, outer, shell, cavity) -> dict:
+    """Wall thickness: distances between the inner wall and the outer surface, both ways."""
+    import igl
+
+    Vo = np.ascontiguousarray(V)
+    Fo = np.ascontiguousarray(outer, dtype=np.int64)
+    d2 = igl.point_mesh_squared_distance(np.ascontiguousarray(inner_vertices), Vo, Fo)[0]
+    d = np.sqrt(np.maximum(d2, 0.0))
+    Vc, Fc = cavity
+    if len(Fc) == 0:
+        raise ValueError("the cavity is empty: no tet reaches inside the requested sphere")
+    used = np.unique(Fo)
+    back = igl.point_mesh_squared_distance(np.ascontiguousarray(Vo[used]), np.ascontiguousarray(Vc),
+                                           np.ascontiguousarray(Fc, dtype=np.int64))[0]
+    return {"min": float(d.min()), "p5": float(np.percentile(d, 5)), "median": float(np.median(d)),
+            "mean": float(d.mean()), "max": float(d.max()),
+            "min_outer_to_inner": float(np.sqrt(max(float(back.min()), 0.0)))}
