@@ -1,22 +1,29 @@
-"""meshparam: bijective, distortion-minimising spherical parameterizations (CEM, SEM; VSEM to come).
+"""meshparam: bijective, distortion-minimising parameterizations: CEM and SEM onto the sphere, VSEM onto the ball.
 
 Array-level API in libigl's vocabulary: ``V`` (n, 3) float64 vertices, ``F`` (m, 3) int64
 triangles, ``U`` the mapped vertices in the same row order.
 """
-from .errors import MeshParamError, MeshReadError, MeshValidationError, NumericalError, BackendUnavailableError
+from .errors import (BackendUnavailableError, MeshParamError, MeshReadError, MeshValidationError, NumericalError,
+                     ParameterError)
 from .maps.conformal import spherical_conformal_map
 from .maps.equiareal import spherical_area_preserving_map
+from .maps.ball import ball_volume_preserving_map
 from .maps.result import MapResult
+from .apps import equal_volume_partition, hollow_shell
 
 __version__ = "0.1.0"
 
 __all__ = [
     "spherical_conformal_map",
     "spherical_area_preserving_map",
+    "ball_volume_preserving_map",
+    "equal_volume_partition",
+    "hollow_shell",
     "MapResult",
     "MeshParamError",
     "MeshReadError",
     "MeshValidationError",
     "NumericalError",
     "BackendUnavailableError",
+    "ParameterError",
 ]

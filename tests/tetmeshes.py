@@ -4,7 +4,7 @@ Every generator returns positively oriented tets (``det[p1 - p0, p2 - p0, p3 - p
 """
 from __future__ import annotations
 
-from itertools import permutations
+from itertools import permutations, product
 
 import numpy as np
 import pytest
@@ -91,6 +91,35 @@ def ball_grid(n: int):
     U = V * scale[:, None]
     on_box = np.isclose(rinf, 1.0)
     U[on_box] /= np.linalg.norm(U[on_box], axis=1, keepdims=True)  # exactly radius 1 to rounding
+    return U, T
+
+
+def symmetric_ball_grid(n: int):
+    """Unit ball with the symmetry of the octants: ``ball_grid``'s construction on one octant's grid
+    (``n`` cells a side), reflected into the other seven.
+
+    The reflections map the coordinate planes onto themselves, so the eight copies are conforming;
+    every octant of the result is a mirror image of the first, with exactly the same volume.
+    """
+    Vq, Tq = cube_grid(n)
+    Vs, Ts = [], []
+    for k, signs in enumerate(product((1.0, -1.0), repeat=3)):
+        T = Tq.copy()
+        if np.prod(signs) < 0:  # a reflection: swap two corners to stay positively oriented
+            T[:, [1, 2]] = T[:, [2, 1]]
+        Vs.append(Vq * np.array(signs))
+        Ts.append(T + k * len(Vq))
+    V = np.vstack(Vs)
+    T = np.vstack(Ts)
+    V, inverse = np.unique(np.round(V, 12), axis=0, return_inverse=True)
+    T = inverse.reshape(-1)[T]
+    r2 = np.linalg.norm(V, axis=1)
+    rinf = np.abs(V).max(axis=1)
+    scale = np.divide(rinf, r2, out=np.zeros_like(r2), where=r2 > 0)
+    U = V * scale[:, None]
+    on_box = np.isclose(rinf, 1.0)
+    U[on_box] /= np.linalg.norm(U[on_box], axis=1, keepdims=True)
+    assert np.all(_signed_volumes(U, T) > 0)
     return U, T
 
 
