@@ -4,7 +4,10 @@ import pytest
 
 from meshparam.errors import MeshValidationError
 from meshparam.maps.ball import ball_volume_preserving_map, normalize_solid
+from meshparam.maps.untangle import polish_ball_map, untangle_ball_map
 from meshparam.maps.volume_newton import refine_volume
+from meshparam.bijectivity import folded_faces
+from meshparam.geometry import face_areas
 from meshparam.tetbijectivity import inverted_tets
 from meshparam.tetlaplacian import TetLaplacianPattern, tet_volumes
 from meshparam.tetvalidation import boundary_faces
@@ -81,6 +84,57 @@ def test_planted_inversions_are_untangled():
                            boundary_faces=boundary_faces(T), max_iterations=30)
     assert its > 0
     assert inverted_tets(R, T) == 0
+
+
+def _boundary_setup(V, T):
+    Vn = normalize_solid(V, T)
+    Fb = boundary_faces(T)
+    boundary = np.zeros(len(V), dtype=bool)
+    boundary[np.unique(Fb)] = True
+    vol = np.abs(tet_volumes(Vn, T))
+    area = face_areas(Vn, Fb)
+    return Fb, boundary, vol * (4 * np.pi / 3 / vol.sum()), area * (4 * np.pi / 3 / area.sum())
+
+
+def test_boundary_tangles_are_untangled_on_the_sphere():
+    # swapping two boundary vertices' images folds boundary faces and inverts tets that the
+    # interior cannot fix: the untangling moves boundary vertices along the sphere
+    V, T = ball_grid(4)
+    Fb, boundary, vol, share = _boundary_setup(V, T)
+    U = V.copy()
+    b = np.flatnonzero(boundary)
+    i, j = b[3], b[4]
+    assert np.linalg.norm(U[i] - U[j]) < 0.8  # neighbours
+    U[[i, j]] = U[[j, i]]
+    assert inverted_tets(U, T) > 0 and folded_faces(U, Fb).size > 0
+    R, info = untangle_ball_map(U, T, boundary, Fb, vol, share)
+    assert inverted_tets(R, T) == 0 and folded_faces(R, Fb).size == 0
+    assert info["inverted_before"] > 0 and info["inverted_after"] == info["folded_after"] == 0
+    np.testing.assert_allclose(np.linalg.norm(R[boundary], axis=1), 1.0, atol=1e-12)
+    far = np.linalg.norm(V - V[i], axis=1) > 1.2  # beyond the freed rings: untouched
+    assert far.any() and np.array_equal(R[far], U[far])
+
+
+def test_polish_lowers_the_energy_and_keeps_the_map_bijective():
+    V, T = ball_grid(4)
+    Fb, boundary, vol, share = _boundary_setup(V, T)
+    r = np.linalg.norm(V, axis=1, keepdims=True)
+    U = V * (0.3 + 0.7 * r)  # a radial squeeze: bijective, boundary fixed, the centre's volumes shrunk
+    R, info = polish_ball_map(U, T, boundary, Fb, vol, share, iterations=300)
+    assert info["energy_after"] < 0.5 * info["energy_before"]
+    assert inverted_tets(R, T) == 0 and folded_faces(R, Fb).size == 0
+    np.testing.assert_allclose(np.linalg.norm(R[boundary], axis=1), 1.0, atol=1e-12)
+
+
+def test_octopus_with_tets_all_on_the_boundary_maps_bijectively():
+    # 1132 of its 1140 tets have all four vertices on the boundary: their volumes are set by the
+    # boundary map alone, and the Gauss-Newton refinement left 109 of them inverted
+    V, T = shared_tet("octopus_low_tet.mesh")
+    res = ball_volume_preserving_map(V, T, return_result=True)
+    _contract(V, T, res.U)
+    assert res.metrics["boundary_folded_faces"] == 0
+    assert res.info["untangling"]["inverted_before"] > 0
+    assert res.metrics["total_volume_distortion"] < 0.5
 
 
 def test_invalid_solid_rejected():

@@ -8,6 +8,7 @@ from typing import Literal
 import numpy as np
 
 from ..bijectivity import folded_faces
+from ..geometry import face_areas
 from ..errors import MeshValidationError
 from ..solvers import DirichletSolver, SolverName
 from ..tetbijectivity import inverted_tet_mask, tet_volume_metrics
@@ -15,6 +16,7 @@ from ..tetlaplacian import TetLaplacianPattern, tet_volumes
 from .common import check_ball_image, check_finite, pick_backend
 from .equiareal import spherical_area_preserving_map
 from .result import MapResult
+from .untangle import polish_ball_map, untangle_ball_map
 from .volume_newton import refine_volume
 
 log = logging.getLogger(__name__)
@@ -170,15 +172,32 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
     check_finite(g, "VSEM")
     timings["vsem"] = time.perf_counter() - t
     n_gn = 0
+    untangled = None
     if method == "refined":
         t = time.perf_counter()
         g, n_gn = refine_volume(g, T_work, vs, pattern, fixed, boundary_faces=Fb, max_iterations=gn_iterations,
                                 solver=solver, volume_tolerance=2e-3, history=history)
+        timings["gauss_newton"] = time.perf_counter() - t
+        if inverted_tet_mask(g, T_work).any() or folded_faces(g, Fb).size:
+            t = time.perf_counter()
+            share = face_areas(Vn, Fb)
+            vol_share = vs * (4.0 * np.pi / 3.0 / vs.sum())
+            face_share = share * (4.0 * np.pi / 3.0 / share.sum())
+            g, untangled = untangle_ball_map(g, T_work, fixed, Fb, vol_share, face_share)
+            # the untangled map has near-flat tets that stall the damped Gauss-Newton steps:
+            # a barrier descent first (a few seconds at most)
+            g, untangled["polish"] = polish_ball_map(g, T_work, fixed, Fb, vol_share, face_share,
+                                                     iterations=int(min(3000, max(200, 3e6 / len(T_work)))))
+            timings["untangle"] = time.perf_counter() - t
+            t = time.perf_counter()
+            g, more = refine_volume(g, T_work, vs, pattern, fixed, boundary_faces=Fb, max_iterations=gn_iterations,
+                                    solver=solver, volume_tolerance=2e-3, history=history)
+            n_gn += more
+            timings["gauss_newton"] += time.perf_counter() - t
         left = int(inverted_tet_mask(g, T_work).sum())
         if left:
             log.warning("%s: %d inverted tets remain after the refinement", name, left)
         check_finite(g, "VSEM refinement")
-        timings["gauss_newton"] = time.perf_counter() - t
     check_ball_image(g, T_work, f"{name}: ball map")
     timings["total"] = time.perf_counter() - t0
     U = g
@@ -189,6 +208,6 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
     res = MapResult(U=U, method=f"ball-{method}", energy_history=history, iterations=len(history) - 1,
                     timings=timings, metrics=metrics,
                     info={"boundary": sphere.report(), "n_boundary_vertices": int(bverts.size),
-                          "gauss_newton_iterations": n_gn, "backend": be.describe(),
+                          "gauss_newton_iterations": n_gn, "backend": be.describe(), "untangling": untangled,
                           "factorizations": dsolver.factorizations})
     return res

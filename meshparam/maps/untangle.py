@@ -1,0 +1,296 @@
+"""Untangling a ball map: every tet positive, every boundary face unfolded, boundary on the sphere.
+
+The Gauss-Newton refinement (:mod:`.volume_newton`) never inverts a tet, but it cannot always
+undo inversions it starts with: when (nearly) every vertex of a region lies on the boundary, as in
+thin limbs tetrahedralized without interior vertices, the tets' volumes are fixed by the boundary
+map alone, and its log-ratio residuals pull in directions that do not untangle. App. B.3 of the
+paper counts such tets; it does not remove them.
+
+Here the inverted tets and folded boundary faces are removed by minimising a one-sided quadratic
+penalty that is zero exactly when every element has at least a ``margin`` of its volume share,
+
+    E = sum_tau (max(0, m |tau| - |f(tau)|) / s)^2 + sum_t (max(0, m c_t - det(f(t)) / 6) / s_c)^2,
+
+over the vertices near the defects (the rest stay fixed), with boundary vertices parametrised
+radially (``x = p / |p|``) so they stay on the unit sphere, by L-BFGS. Here ``|tau|`` is a tet's
+share of the ball's volume in the source, ``c_t`` a boundary face's share of it by area, and
+``det(f(t)) / 6`` the signed volume of the cone from the centre over the face: positive exactly
+when the face is unfolded on the sphere (App. B.1). With every tet positive and every boundary
+face unfolded the map is a bijection onto the inscribed polyhedron (its degree is 1). The region
+grows when the penalty cannot reach zero inside it.
+"""
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..tetlaplacian import tet_volumes
+
+log = logging.getLogger(__name__)
+
+#: Share of its volume (or cone volume) that the penalty asks of every element near a defect.
+MARGIN = 0.05
+
+
+def _cone_dets(U, F):
+    a, b, c = U[F[:, 0]], U[F[:, 1]], U[F[:, 2]]
+    return np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0
+
+
+def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: float = MARGIN, rings: int = 2,
+                      max_rounds: int = 5, max_iterations: int = 20_000):
+    """Remove inverted tets and folded boundary faces of a ball map (module docstring).
+
+    Parameters
+    ----------
+    U : (n, 3) float array
+        The map; boundary vertices on the unit sphere.
+    T : (k, 4) int array
+        Positively oriented source tets.
+    boundary : (n,) bool array
+    faces : (m, 3) int array
+        Outward boundary triangles.
+    vol_src : (k,) float array
+        Source tet volumes, scaled so that they sum to the ball's volume.
+    face_share : (m,) float array
+        Each boundary face's share of the ball's volume (e.g. by source area).
+    margin, rings, max_rounds, max_iterations
+        Penalty margin; initial rings of neighbours freed around the defects (doubled each round
+        that does not untangle); rounds before giving up; L-BFGS iterations per round.
+
+    Returns
+    -------
+    U : (n, 3) float array
+        The untangled map (the input when there is nothing to do).
+    info : dict
+        ``inverted_before``, ``folded_before``, ``inverted_after``, ``folded_after``, ``rounds``,
+        ``free_vertices`` (last round), ``seconds``.
+    """
+    from scipy.optimize import minimize
+
+    t0 = time.perf_counter()
+    U = np.array(U, dtype=np.float64)
+    T = np.asarray(T, dtype=np.int64)
+    faces = np.asarray(faces, dtype=np.int64)
+    n = U.shape[0]
+    bad_t = tet_volumes(U, T) <= 0
+    bad_f = _cone_dets(U, faces) <= 0
+    info = {"inverted_before": int(bad_t.sum()), "folded_before": int(bad_f.sum()), "rounds": 0,
+            "free_vertices": 0}
+    if not (bad_t.any() or bad_f.any()):
+        info.update(inverted_after=0, folded_after=0, seconds=time.perf_counter() - t0)
+        return U, info
+
+    adjacency = _vertex_adjacency(T, n)
+    seeds = np.zeros(n, dtype=bool)
+    seeds[T[bad_t].ravel()] = True
+    seeds[faces[bad_f].ravel()] = True
+    t_scale = float(vol_src.mean())
+    f_scale = float(face_share.mean())
+    for round_ in range(max_rounds):
+        free = _grow(seeds, adjacency, rings * 2 ** round_)
+        info["rounds"] = round_ + 1
+        info["free_vertices"] = int(free.sum())
+        tets = np.flatnonzero(free[T].any(axis=1))
+        tris = np.flatnonzero(free[faces].any(axis=1))
+        # local numbering of the vertices the penalty sees; the fixed ones are constants
+        support = np.unique(np.concatenate([T[tets].ravel(), faces[tris].ravel()]))
+        local = np.full(n, -1, dtype=np.int64)
+        local[support] = np.arange(support.size)
+        Tl, Fl = local[T[tets]], local[faces[tris]]
+        t_target = margin * vol_src[tets]
+        f_target = margin * face_share[tris]
+        idx = np.flatnonzero(free)
+        free_local = local[idx]
+        on_sphere = boundary[idx]
+        base = U[support]
+        m = support.size
+
+        def energy(x):
+            P = x.reshape(-1, 3)
+            norm = np.linalg.norm(P[on_sphere], axis=1, keepdims=True)
+            Q = P.copy()
+            Q[on_sphere] = P[on_sphere] / norm
+            X = base.copy()
+            X[free_local] = Q
+            p = [X[Tl[:, a]] for a in range(4)]
+            d1, d2, d3 = p[1] - p[0], p[2] - p[0], p[3] - p[0]
+            N1, N2, N3 = np.cross(d3, d2), np.cross(d1, d3), np.cross(d2, d1)
+            vol = -np.einsum("ij,ij->i", d1, N1) / 6.0
+            s = np.maximum(0.0, t_target - vol) / t_scale
+            a, b, c = X[Fl[:, 0]], X[Fl[:, 1]], X[Fl[:, 2]]
+            bc, ca, ab = np.cross(b, c), np.cross(c, a), np.cross(a, b)
+            det = np.einsum("ij,ij->i", a, bc) / 6.0
+            sf = np.maximum(0.0, f_target - det) / f_scale
+            E = float(s @ s + sf @ sf)
+            g = np.zeros((m, 3))
+            wt = (-2.0 * s / t_scale / 6.0)[:, None]
+            for corner, grad in ((0, N1 + N2 + N3), (1, -N1), (2, -N2), (3, -N3)):
+                _scatter(g, Tl[:, corner], grad * wt)
+            wf = (-2.0 * sf / f_scale / 6.0)[:, None]
+            for corner, grad in ((0, bc), (1, ca), (2, ab)):
+                _scatter(g, Fl[:, corner], grad * wf)
+            G = g[free_local]
+            q = Q[on_sphere]
+            gb = G[on_sphere]
+            G[on_sphere] = (gb - (gb * q).sum(axis=1, keepdims=True) * q) / norm
+            return E, G.ravel()
+
+        res = minimize(energy, U[idx].ravel(), jac=True, method="L-BFGS-B",
+                       options={"maxiter": max_iterations, "maxfun": 2 * max_iterations, "gtol": 1e-16,
+                                "ftol": 1e-18})
+        P = res.x.reshape(-1, 3)
+        P[on_sphere] /= np.linalg.norm(P[on_sphere], axis=1, keepdims=True)
+        trial = U.copy()
+        trial[idx] = P
+        left_t = int((tet_volumes(trial, T) <= 0).sum())
+        left_f = int((_cone_dets(trial, faces) <= 0).sum())
+        log.info("untangling round %d: %d free vertices, penalty %.3g after %d iterations, %d inverted tets and "
+                 "%d folded boundary faces left", round_ + 1, idx.size, res.fun, res.nit, left_t, left_f)
+        if left_t + left_f < int((tet_volumes(U, T) <= 0).sum() + (_cone_dets(U, faces) <= 0).sum()):
+            U = trial
+        if left_t == 0 and left_f == 0:
+            break
+        if free.all():
+            break
+        seeds = np.zeros(n, dtype=bool)
+        seeds[T[tet_volumes(U, T) <= 0].ravel()] = True
+        seeds[faces[_cone_dets(U, faces) <= 0].ravel()] = True
+    info["inverted_after"] = int((tet_volumes(U, T) <= 0).sum())
+    info["folded_after"] = int((_cone_dets(U, faces) <= 0).sum())
+    info["seconds"] = time.perf_counter() - t0
+    return U, info
+
+
+def _scatter(g, rows, values):
+    for axis in range(3):
+        g[:, axis] += np.bincount(rows, weights=values[:, axis], minlength=g.shape[0])
+
+
+def _vertex_adjacency(T, n):
+    pairs = np.array([(a, b) for a in range(4) for b in range(4) if a != b])
+    rows = T[:, pairs[:, 0]].ravel()
+    cols = T[:, pairs[:, 1]].ravel()
+    return sp.csr_matrix((np.ones(rows.size, dtype=np.int8), (rows, cols)), shape=(n, n))
+
+
+def _grow(seeds, adjacency, rings):
+    free = seeds.copy()
+    for _ in range(rings):
+        free = free | (adjacency @ free.astype(np.int8) > 0)
+    return free
+
+
+def polish_ball_map(U, T, boundary, faces, vol_src, face_share, *, iterations: int = 3000, face_weight: float = 0.01,
+                    memory: int = 20):
+    """Lower the volume distortion of an untangled ball map without inverting or folding anything.
+
+    Minimises ``sum w_tau log(rho_tau)^2 + face_weight * sum c_t log(gamma_t)^2`` (``rho`` the
+    normalised volume ratios, ``gamma`` the boundary faces' normalised cone-volume ratios against
+    their area shares ``c_t``), a barrier for both: it is infinite at a flat tet or face. L-BFGS with
+    a backtracking line search that refuses any inverting or folding step; boundary vertices
+    parametrised radially stay on the sphere. Used after :func:`untangle_ball_map`, where the
+    Gauss-Newton steps, damped by the near-flat tets the untangling leaves, stall.
+
+    Returns
+    -------
+    U : (n, 3) float array
+    info : dict
+        ``iterations``, ``energy_before``, ``energy_after``, ``seconds``.
+    """
+    t0 = time.perf_counter()
+    T = np.asarray(T, dtype=np.int64)
+    faces = np.asarray(faces, dtype=np.int64)
+    n = U.shape[0]
+    w = vol_src / vol_src.sum()
+    c = face_share / face_share.sum()
+
+    def energy(x):
+        P = x.reshape(-1, 3)
+        norm = np.linalg.norm(P[boundary], axis=1, keepdims=True)
+        X = P.copy()
+        X[boundary] = P[boundary] / norm
+        p = [X[T[:, a]] for a in range(4)]
+        d1, d2, d3 = p[1] - p[0], p[2] - p[0], p[3] - p[0]
+        N1, N2, N3 = np.cross(d3, d2), np.cross(d1, d3), np.cross(d2, d1)
+        vol = -np.einsum("ij,ij->i", d1, N1) / 6.0
+        a, b, cc = X[faces[:, 0]], X[faces[:, 1]], X[faces[:, 2]]
+        bc, ca, ab = np.cross(b, cc), np.cross(cc, a), np.cross(a, b)
+        det = np.einsum("ij,ij->i", a, bc) / 6.0
+        if (vol <= 0).any() or (det <= 0).any():
+            return np.inf, None
+        total, cone = vol.sum(), det.sum()
+        lr = np.log(vol / total / w)
+        lf = np.log(det / cone / c)
+        E = float(w @ (lr * lr) + face_weight * (c @ (lf * lf)))
+        dv = 2.0 * w * lr / vol - (2.0 * w * lr).sum() / total
+        df = face_weight * (2.0 * c * lf / det - (2.0 * c * lf).sum() / cone)
+        g = np.zeros((n, 3))
+        for corner, grad in ((0, N1 + N2 + N3), (1, -N1), (2, -N2), (3, -N3)):
+            _scatter(g, T[:, corner], grad * (dv / 6.0)[:, None])
+        for corner, grad in ((0, bc), (1, ca), (2, ab)):
+            _scatter(g, faces[:, corner], grad * (df / 6.0)[:, None])
+        q = X[boundary]
+        gb = g[boundary]
+        g[boundary] = (gb - (gb * q).sum(axis=1, keepdims=True) * q) / norm
+        return E, g.ravel()
+
+    x, E0, E, steps = _lbfgs(energy, np.array(U, dtype=np.float64).ravel(), iterations=iterations, memory=memory)
+    P = x.reshape(-1, 3)
+    P[boundary] /= np.linalg.norm(P[boundary], axis=1, keepdims=True)
+    info = {"iterations": steps, "energy_before": E0, "energy_after": E, "seconds": time.perf_counter() - t0}
+    log.info("polish: energy %.4g -> %.4g in %d L-BFGS iterations, %.2f s", E0, E, steps, info["seconds"])
+    return P, info
+
+
+def _lbfgs(fun, x, *, iterations, memory, rel_tolerance=1e-10):
+    """Minimise ``fun`` (returns (E, gradient), or (inf, None) where inadmissible) from an admissible ``x``.
+
+    Returns (x, E at the start, E at the end, iterations).
+    """
+    E, g = fun(x)
+    E0 = E
+    if not np.isfinite(E):
+        return x, E0, E, 0
+    S, Y = [], []
+    for it in range(iterations):
+        q = g.copy()
+        alphas = []
+        for s, y in zip(reversed(S), reversed(Y)):
+            a = (s @ q) / (y @ s)
+            alphas.append(a)
+            q -= a * y
+        if S:
+            q *= (S[-1] @ Y[-1]) / (Y[-1] @ Y[-1])
+        else:  # first step: a small move of the largest coordinate
+            q *= 1e-3 / max(np.abs(q).max(), 1e-300)
+        for (s, y), a in zip(zip(S, Y), reversed(alphas)):
+            q += s * (a - (y @ q) / (y @ s))
+        d = -q
+        slope = d @ g
+        if slope >= 0:
+            d, slope, S, Y = -g, -(g @ g), [], []
+        t = 1.0
+        while t > 1e-12:
+            xn = x + t * d
+            En, gn = fun(xn)
+            if np.isfinite(En) and En <= E + 1e-4 * t * slope:
+                break
+            t *= 0.5
+        else:
+            return x, E0, E, it
+        s, y = xn - x, gn - g
+        if s @ y > 1e-300:
+            S.append(s)
+            Y.append(y)
+            if len(S) > memory:
+                S.pop(0)
+                Y.pop(0)
+        done = E - En <= rel_tolerance * abs(E)
+        x, E, g = xn, En, gn
+        if done:
+            return x, E0, E, it + 1
+    return x, E0, E, iterations
