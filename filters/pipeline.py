@@ -23,7 +23,9 @@ or the same in TOML (``[[steps]]`` tables with ``filter``, ``native``, ``params`
   parameters read with their declared types (lengths as ``"5%"`` or an absolute number).
 - ``save`` (optional) writes the current mesh after the step: a file name, or
   ``{"mesh": NAME, "tet_mesh": NAME}``; with a plain name, tets (if the layer has any) go beside it as
-  ``<stem>.mesh``.
+  ``<stem>.mesh``. ``{"new_layers": "part_{index}.obj"}`` writes instead every layer the step added
+  (``index`` counts them from 0), each with its tets beside it (for filters that add several layers,
+  such as ``generate_splitting_by_equal_volume``).
 - ``output`` (optional) names the final files; by default ``<input stem>_<pipeline name><suffix>``
   (the input's suffix, ``.obj`` for a tet-mesh input) and, when the final layer has tets,
   ``<input stem>_<pipeline name>.mesh``.
@@ -232,6 +234,13 @@ def _check_save(at, name, save):
     if isinstance(save, str):
         _plain_name(f"{at} ({name}): save", save)
         return {"mesh": save, "tet_mesh": None, "tets_beside": True}
+    if isinstance(save, dict) and set(save) == {"new_layers"}:
+        pattern = save["new_layers"]
+        if not isinstance(pattern, str) or "{index}" not in pattern:
+            raise PipelineError(f"{at} ({name}): save new_layers must be a file name with '{{index}}' in it, "
+                                f"got {pattern!r}")
+        _plain_name(f"{at} ({name}): save new_layers", pattern.replace("{index}", "0"))
+        return {"mesh": None, "tet_mesh": None, "tets_beside": True, "new_layers": pattern}
     if isinstance(save, dict) and save and not set(save) - {"mesh", "tet_mesh"}:
         for key, value in save.items():
             _plain_name(f"{at} ({name}): save {key}", value)
@@ -280,6 +289,27 @@ def _mesh_summary(ms) -> dict:
     tets = tet_mesh(ms)
     return {"id": ms.current_mesh_id(), "label": mesh.label(), "vertices": mesh.vertex_number(),
             "faces": mesh.face_number(), "tets": None if tets is None else len(tets[1])}
+
+
+def _layer_ids(ms) -> list[int]:
+    """Ids of the MeshSet's layers (pymeshlab numbers them 0, 1, ... and never reuses an id)."""
+    ids, i = [], 0
+    while len(ids) < ms.mesh_number() and i < 10 * ms.mesh_number() + 1000:
+        if ms.mesh_id_exists(i):
+            ids.append(i)
+        i += 1
+    return ids
+
+
+def _save_new_layers(ms, outdir: Path, pattern: str, before: list[int]) -> list[dict]:
+    """Write every layer not in ``before`` as ``pattern`` (``{index}`` from 0), tets beside; keep the current one."""
+    current = ms.current_mesh_id()
+    written = []
+    for index, layer in enumerate(i for i in _layer_ids(ms) if i not in set(before)):
+        ms.set_current_mesh(layer)
+        written.append(_save(ms, outdir, pattern.replace("{index}", str(index)), None, tets_beside=True))
+    ms.set_current_mesh(current)
+    return written
 
 
 def _save(ms, outdir: Path, mesh_name: str | None, tet_name: str | None, *, tets_beside: bool) -> dict:
@@ -347,7 +377,7 @@ def run_pipeline(pipeline, input_path, outdir, *, progress=None, overrides: dict
     mesh_name = output.get("mesh") or stem + (".obj" if src.suffix.lower() in TET_EXTENSIONS else src.suffix)
     tet_name = output.get("tet_mesh") or stem + ".mesh"
     for target in [mesh_name, tet_name] + [s["save"][k] for s in steps if s["save"] for k in ("mesh", "tet_mesh")
-                                           if s["save"][k]]:
+                                           if s["save"].get(k)]:
         if (outdir / target).resolve() == src.resolve():
             raise PipelineError(f"{name}: output {target!r} would overwrite the input {str(src)!r}")
 
@@ -366,6 +396,7 @@ def run_pipeline(pipeline, input_path, outdir, *, progress=None, overrides: dict
         report = {"step": i, "filter": step["filter"], "native": step["native"],
                   "params": {k: json_value(v) for k, v in step["params"].items()}}
         t = time.perf_counter()
+        layers_before = _layer_ids(ms) if step["save"] and step["save"].get("new_layers") else None
         try:
             if step["native"]:
                 try:
@@ -381,8 +412,11 @@ def run_pipeline(pipeline, input_path, outdir, *, progress=None, overrides: dict
             report["seconds"] = round(time.perf_counter() - t, 4)
             report["mesh"] = _mesh_summary(ms)
             report["outputs"] = _jsonable(outputs, outdir, prefix)
-            report["saved"] = (_save(ms, outdir, step["save"]["mesh"], step["save"]["tet_mesh"],
-                                     tets_beside=step["save"]["tets_beside"]) if step["save"] else None)
+            if step["save"] and step["save"].get("new_layers"):
+                report["saved"] = _save_new_layers(ms, outdir, step["save"]["new_layers"], layers_before)
+            else:
+                report["saved"] = (_save(ms, outdir, step["save"]["mesh"], step["save"]["tet_mesh"],
+                                         tets_beside=step["save"]["tets_beside"]) if step["save"] else None)
         except (MeshParamError, OSError) as exc:
             report["seconds"] = round(time.perf_counter() - t, 4)
             report["error"] = {"type": type(exc).__name__, "message": str(exc),

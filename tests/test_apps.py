@@ -12,7 +12,7 @@ from meshparam.errors import MeshValidationError, ParameterError
 from meshparam.tetlaplacian import tet_volumes
 from meshparam.tetvalidation import boundary_faces, validate_tet_mesh
 from meshparam.validation import check_surface
-from tetmeshes import ball_grid, shared_tet, symmetric_ball_grid
+from tetmeshes import ball_grid, cube_grid, shared_tet, symmetric_ball_grid
 
 ELLIPSOID = np.diag([2.0, 1.0, 0.5])
 
@@ -82,6 +82,32 @@ def test_cut_is_conforming_exact_and_positive(field):
                 else mesh.Y[used, 2] if field == "plane" else None)
         if side is not None:
             assert np.all((side - level) * (1 if region else -1) >= -1e-12)
+
+
+def test_refine_splits_each_tet_into_eight_conformingly():
+    V, T = ball_grid(3)
+    mesh = LevelCutMesh(V, V * 0.5, T, labels=np.arange(len(T)) % 3)
+    mesh.refine()
+    assert len(mesh.T) == 8 * len(T)
+    vol = tet_volumes(mesh.X, mesh.T)
+    assert vol.min() > 0 and vol.sum() == pytest.approx(np.abs(tet_volumes(V, T)).sum(), rel=1e-13)
+    assert _interior_faces_shared_twice(mesh.T)
+    assert len(boundary_faces(mesh.T)) == 4 * len(boundary_faces(T))
+    np.testing.assert_allclose(mesh.Y, 0.5 * mesh.X, atol=1e-15)  # the map rides along
+    np.testing.assert_array_equal(np.bincount(mesh.labels), 8 * np.bincount(np.arange(len(T)) % 3))
+
+
+def test_hollow_refines_a_solid_whose_tets_all_touch_the_boundary():
+    # cube_grid(2): one interior vertex, the ball map's tets mostly have all corners at |f| = 1,
+    # where the interpolant of |f|^2 cannot dip under the sphere: the tets are split first
+    V, T = cube_grid(2)
+    V = V - 0.5
+    r = np.linalg.norm(V, axis=1, keepdims=True)
+    U = np.where(r > 1e-12, V / np.maximum(r, 1e-12), 0.0)  # the centre stays; every other vertex on the sphere
+    h = hollow_shell(V, T, U, capacity=0.5)
+    assert h.refinements >= 1
+    assert h.capacity == pytest.approx(0.5, abs=1e-9)
+    assert surface_topology(*h.shell)["closed"] and surface_topology(*h.cavity)["components"] == 1
 
 
 def test_cut_through_vertices_makes_no_sliver():

@@ -83,8 +83,7 @@ def test_names_follow_pymeshlab_grammar():
         assert re.fullmatch(r"[a-z]+(_[a-z0-9]+)+", name), name
         assert name not in natives, f"{name} shadows a native pymeshlab filter"
         assert REGISTRY[name].category == category
-    # their library functions do not exist yet: no stubs
-    assert "generate_splitting_by_equal_volume" not in names and "generate_hollow_shell" not in names
+    assert "generate_splitting_by_equal_volume" in names and "generate_hollow_shell" in names
 
 
 @pytest.mark.parametrize("name", sorted(REQUIRED))
@@ -613,7 +612,8 @@ def test_cli_run(cli, tmp_path, capsys):
     assert (tmp_path / "o" / "bad_suzanne_multi_defect_repair_then_sphere_map.obj").exists()
     assert "step 5/5" in capsys.readouterr().err
     assert cli("run", "no_such_pipeline", SPOT, tmp_path / "p") == 2
-    assert "shipped pipelines: repair_then_sphere_map" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "shipped pipelines:" in err and "repair_then_sphere_map" in err and "print_ready_hollow_shell" in err
     assert cli("run", "repair_then_sphere_map", SPOT, tmp_path / "q", "--set", "meshing_repair.max_hole_size=5") == 2
     assert cli("run", "repair_then_sphere_map", SPOT, tmp_path / "q",
                "--set", "meshing_repair_for_parametrization.max_hole_size=2") == 2

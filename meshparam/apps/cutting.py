@@ -243,6 +243,36 @@ class LevelCutMesh:
                                         np.abs(tet_volumes(self.X, Tb))])
         return ncut
 
+    def refine(self) -> None:
+        """Split every tet into 8 (edge midpoints, in both spaces), conformingly; labels are inherited.
+
+        The map is affine on each tet, so the midpoints of ``X`` and ``Y`` correspond and the refined
+        mesh carries the same map. A field read at the vertices (such as ``|Y|^2``) is then sampled
+        twice as finely: the piecewise-linear interpolant of a quadratic gets 4 times closer to it.
+        """
+        T, n = self.T, len(self.X)
+        a, b = T[:, _E0], T[:, _E1]
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        keys, inverse = np.unique((lo * n + hi).ravel(), return_inverse=True)
+        ea, eb = keys // n, keys % n
+        self.X = np.vstack([self.X, 0.5 * (self.X[ea] + self.X[eb])])
+        self.Y = np.vstack([self.Y, 0.5 * (self.Y[ea] + self.Y[eb])])
+        m = (n + inverse).reshape(-1, 6)  # midpoints in the order of EDGES: 01 02 03 12 13 23
+        v0, v1, v2, v3 = T.T
+        m01, m02, m03, m12, m13, m23 = m.T
+        children = np.array([
+            [v0, m01, m02, m03], [m01, v1, m12, m13], [m02, m12, v2, m23], [m03, m13, m23, v3],
+            # the inner octahedron around its diagonal m02-m13; the other four midpoints form a cycle
+            [m02, m13, m01, m03], [m02, m13, m03, m23], [m02, m13, m23, m12], [m02, m13, m12, m01],
+        ]).transpose(2, 0, 1)  # (k, 8, 4)
+        Tn = children.reshape(-1, 4)
+        vol = tet_volumes(self.X, Tn)
+        flip = vol < 0
+        Tn[flip] = Tn[flip][:, [0, 1, 3, 2]]
+        self.T = Tn
+        self.labels = np.repeat(self.labels, 8)
+        self._volumes = np.abs(vol)
+
     def region_tets(self, region) -> np.ndarray:
         """The tets of ``region`` (a label or a mask; indices into :attr:`X`)."""
         return self.T[self._mask(region)]

@@ -20,8 +20,8 @@ class Hollow:
     Attributes
     ----------
     shell : (V, F)
-        The printable surface: the solid's boundary (outward) and the inner wall (facing the
-        cavity), one vertex set, closed and consistently oriented.
+        The printable surface: the solid's boundary, exactly as given (outward), and the inner wall
+        facing the cavity; closed and consistently oriented.
     cavity : (V, F)
         The inner wall alone, oriented outward from the cavity.
     shell_solid : (V, T)
@@ -35,6 +35,8 @@ class Hollow:
     thickness : dict
         Distance from each inner-wall vertex to the outer surface: ``min``, ``p5``, ``median``,
         ``mean``, ``max``; and ``min_outer_to_inner`` (outer vertices to the inner wall).
+    refinements : int
+        Times every tet was split into 8 before cutting (see :data:`MAX_IMAGE_EDGE`).
     """
 
     shell: tuple
@@ -51,6 +53,7 @@ class Hollow:
     map_seconds: float = 0.0
     map_metrics: dict | None = None
     searches: list = field(default_factory=list)
+    refinements: int = 0
 
     @property
     def min_thickness(self) -> float:
@@ -119,50 +122,91 @@ def hollow_shell(V, T, U=None, *, capacity: float | None = None, thickness: floa
     total = LevelCutMesh(solid.V, solid.U, solid.T).region_volume(None)
     searches = []
     if thickness is None:
-        level, mesh, cut = _shell_for_capacity(solid, capacity, total, balance)
+        r0 = capacity ** (1.0 / 3.0)
+        base, refinements = _refined(solid, (0.5 * r0, min(1.0, r0 + 0.2)))
+        level, mesh, cut = _shell_for_capacity(base, capacity, total, balance)
     else:
-        level, mesh, cut, searches = _shell_for_thickness(solid, outer, float(thickness), total, name)
-    shell = mesh.region_surface(1)
+        base, refinements = _refined(solid, (0.1, 1.0))
+        level, mesh, cut, searches = _shell_for_thickness(solid, base, outer, float(thickness), total, name)
     cavity = mesh.region_surface(0)
+    shell = _shell_surface(solid.V, outer, cavity)
     built = mesh.region_volume(0) / total
     stats = _thickness(cavity[0], solid.V, outer, shell, cavity)
     return Hollow(shell=shell, cavity=cavity, shell_solid=mesh.region_solid(1), capacity=float(built),
                   radius=float(np.sqrt(level)), thickness=stats, requested_capacity=capacity,
                   requested_thickness=None if thickness is None else float(thickness), balanced=bool(balance),
                   volume=total, cut_tets=cut, map_seconds=solid.map_seconds, map_metrics=solid.map_metrics,
-                  searches=searches)
+                  searches=searches, refinements=refinements)
 
 
-def _carve(solid, level):
+#: The sphere is cut along the piecewise-linear interpolant of ``|f|^2``, which lies above it by up to
+#: a quarter of the squared image edge. Where the image tets that the sphere crosses have edges longer
+#: than this (their median), every tet is split into 8 first (up to :data:`MAX_REFINEMENTS`
+#: times, and :data:`MAX_TETS`): a coarse solid, or one whose limbs have no interior vertex (every
+#: vertex at ``|f| = 1``, where the interpolant cannot dip below the sphere at all), gets a wall that
+#: follows the true preimage.
+MAX_IMAGE_EDGE = 0.2
+MAX_REFINEMENTS = 3
+MAX_TETS = 3_000_000
+
+
+def _refined(solid, band):
+    """A :class:`LevelCutMesh` of the solid, refined until the tets near radii ``band`` are fine enough."""
     mesh = LevelCutMesh(solid.V, solid.U, solid.T)
-    field = np.einsum("ij,ij->i", solid.U, solid.U)
-    cut = mesh.cut(field, level, above=1, below=0)
+    refinements = 0
+    while refinements < MAX_REFINEMENTS and 8 * len(mesh.T) <= MAX_TETS:
+        Y = mesh.Y[mesh.T]
+        centre = Y.mean(axis=1)
+        spread = np.linalg.norm(Y - centre[:, None], axis=2).max(axis=1)
+        reach = np.linalg.norm(Y, axis=2).max(axis=1)
+        near = (np.linalg.norm(centre, axis=1) - spread <= band[1]) & (reach >= band[0])
+        if not near.any():
+            break
+        edges = np.linalg.norm(Y[near][:, [1, 2, 3, 2, 3, 3]] - Y[near][:, [0, 0, 0, 1, 1, 2]], axis=2).max(axis=1)
+        if np.median(edges) <= MAX_IMAGE_EDGE:
+            break
+        mesh.refine()
+        refinements += 1
+    return mesh, refinements
+
+
+def _radius_field(base) -> np.ndarray:
+    """``|Y|^2`` per vertex, and 1 on the solid's boundary (refinement puts boundary midpoints on
+    chords, inside the sphere: the cavity must not reach them)."""
+    field = np.einsum("ij,ij->i", base.Y, base.Y)
+    field[np.unique(boundary_faces(base.T))] = np.maximum(field[np.unique(boundary_faces(base.T))], 1.0)
+    return field
+
+
+def _carve(base, level):
+    mesh = LevelCutMesh(base.X, base.Y, base.T)
+    cut = mesh.cut(_radius_field(base), level, above=1, below=0)
     return mesh, cut
 
 
-def _capacity_level(solid, capacity, total):
+def _capacity_level(base, capacity, total):
     """Squared radius whose preimage encloses ``capacity`` of the solid's volume."""
-    probe = LevelCutMesh(solid.V, solid.U, solid.T)
-    field = np.einsum("ij,ij->i", solid.U, solid.U)
-    return probe.level_for_volume(field, (1.0 - capacity) * total, None, bracket=(0.0, float(field.max())))
+    field = _radius_field(base)
+    return base.level_for_volume(field, (1.0 - capacity) * total, None, bracket=(0.0, 1.0))
 
 
-def _shell_for_capacity(solid, capacity, total, balance):
+def _shell_for_capacity(base, capacity, total, balance):
     if balance:
-        level = _capacity_level(solid, capacity, total)
+        level = _capacity_level(base, capacity, total)
     else:
         level = capacity ** (2.0 / 3.0)
-    mesh, cut = _carve(solid, level)
+    mesh, cut = _carve(base, level)
     return level, mesh, cut
 
 
-def _shell_for_thickness(solid, outer, thickness, total, name):
+def _shell_for_thickness(solid, base, outer, thickness, total, name):
     """Largest cavity with no wall thinner than ``thickness``: bisection on the squared radius."""
     searches = []
 
     def wall(level):
-        mesh, cut = _carve(solid, level)
-        shell, cavity = mesh.region_surface(1), mesh.region_surface(0)
+        mesh, cut = _carve(base, level)
+        cavity = mesh.region_surface(0)
+        shell = _shell_surface(solid.V, outer, cavity)
         thin = _thickness(cavity[0], solid.V, outer, shell, cavity)
         value = min(thin["min"], thin["min_outer_to_inner"])
         searches.append({"radius": float(np.sqrt(level)), "capacity": mesh.region_volume(0) / total,
@@ -170,8 +214,8 @@ def _shell_for_thickness(solid, outer, thickness, total, name):
         return value, mesh, cut
 
     # the smallest cavity tried holds 0.1 % of the volume: smaller ones shrink to a few tets
-    lo = _capacity_level(solid, 1e-3, total)
-    hi = _capacity_level(solid, 1.0 - 1e-3, total)
+    lo = _capacity_level(base, 1e-3, total)
+    hi = _capacity_level(base, 1.0 - 1e-3, total)
     value, mesh, cut = wall(lo)
     if value < thickness:
         raise ParameterError("thickness", thickness,
@@ -188,6 +232,15 @@ def _shell_for_thickness(solid, outer, thickness, total, name):
         if hi - lo < 1e-4 * hi:
             break
     return best[0], best[1], best[2], searches
+
+
+def _shell_surface(V, outer, cavity):
+    """The solid's own boundary (its vertices and faces as they are) and the inner wall, reversed."""
+    used = np.unique(outer)
+    remap = np.full(len(V), -1, dtype=np.int64)
+    remap[used] = np.arange(used.size)
+    Vc, Fc = cavity
+    return np.vstack([V[used], Vc]), np.vstack([remap[outer], Fc[:, ::-1] + used.size])
 
 
 def _thickness(inner_vertices, V, outer, shell, cavity) -> dict:
