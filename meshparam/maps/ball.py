@@ -27,6 +27,11 @@ log = logging.getLogger(__name__)
 #: changing the map only where the cotangent weights say nothing.
 GRAPH_REGULARIZATION = 1e-6
 
+#: The refinement stops once a Gauss-Newton step gains less than this share of the energy. Measured
+#: on the 105K-tet deformed cube: steps 1-4 take D from 0.038 to 0.0038, the next six (1.5 s each)
+#: only to 0.0027.
+GN_REL_TOLERANCE = 0.1
+
 
 def normalize_solid(V: np.ndarray, T: np.ndarray):
     """Centre a solid at its volume centroid and scale it to the unit ball's volume 4 pi / 3."""
@@ -140,7 +145,7 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
     be = pick_backend(backend, T_work.shape[0] * (1 + cap))
     pattern = TetLaplacianPattern(T_work, n)
     graph = pattern.assemble_data(np.ones((T_work.shape[0], 6)))
-    dsolver = DirichletSolver(pattern, solver=solver)
+    dsolver = DirichletSolver(pattern, solver=solver, ordering="metis" if n > 20_000 else "amd")
     g = dsolver.solve(_regularized(pattern, be.tet_laplacian_data(pattern, Vn, T_work), graph), fixed, X,
                       what="VSEM harmonic map (Alg. 4.4, step 4)")
     check_finite(g, "VSEM")
@@ -176,7 +181,8 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
     if method == "refined":
         t = time.perf_counter()
         g, n_gn = refine_volume(g, T_work, vs, pattern, fixed, boundary_faces=Fb, max_iterations=gn_iterations,
-                                solver=solver, volume_tolerance=2e-3, history=history)
+                                solver=solver, volume_tolerance=2e-3, rel_tolerance=GN_REL_TOLERANCE,
+                                history=history)
         timings["gauss_newton"] = time.perf_counter() - t
         if inverted_tet_mask(g, T_work).any() or folded_faces(g, Fb).size:
             t = time.perf_counter()
@@ -184,14 +190,16 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
             vol_share = vs * (4.0 * np.pi / 3.0 / vs.sum())
             face_share = share * (4.0 * np.pi / 3.0 / share.sum())
             g, untangled = untangle_ball_map(g, T_work, fixed, Fb, vol_share, face_share)
-            # the untangled map has near-flat tets that stall the damped Gauss-Newton steps:
-            # a barrier descent first (a few seconds at most)
-            g, untangled["polish"] = polish_ball_map(g, T_work, fixed, Fb, vol_share, face_share,
-                                                     iterations=int(min(3000, max(200, 3e6 / len(T_work)))))
+            if untangled["free_vertices"] > 0.1 * n:
+                # a tangle this wide (limbs with no interior vertex) leaves near-flat tets everywhere,
+                # which stall the damped Gauss-Newton steps: a barrier descent first
+                g, untangled["polish"] = polish_ball_map(g, T_work, fixed, Fb, vol_share, face_share,
+                                                         iterations=int(min(3000, max(200, 3e6 / len(T_work)))))
             timings["untangle"] = time.perf_counter() - t
             t = time.perf_counter()
             g, more = refine_volume(g, T_work, vs, pattern, fixed, boundary_faces=Fb, max_iterations=gn_iterations,
-                                    solver=solver, volume_tolerance=2e-3, history=history)
+                                    solver=solver, volume_tolerance=2e-3, rel_tolerance=GN_REL_TOLERANCE,
+                                history=history)
             n_gn += more
             timings["gauss_newton"] += time.perf_counter() - t
         left = int(inverted_tet_mask(g, T_work).sum())

@@ -110,11 +110,15 @@ class BlockSystem:
     block : int
         ``b``: unknowns per vertex (2 tangent coordinates on the sphere, 3 in the ball).
     solver : {"auto", "cholmod", "scipy"}
+    ordering : {"amd", "metis"}
+        Fill-reducing ordering of the Cholesky factorization (:func:`meshparam.solvers.cholmod_analyze`).
     """
 
-    def __init__(self, pattern, pairs: np.ndarray, block: int, *, solver: SolverName = "auto"):
+    def __init__(self, pattern, pairs: np.ndarray, block: int, *, solver: SolverName = "auto",
+                 ordering: str = "amd"):
         self.P = pattern
         self.b = block
+        self.ordering = ordering
         self._pairs = pairs.reshape(pairs.shape[0], -1).ravel()
         n, b = pattern.n, block
         # the pattern is symmetric, so its CSC arrays are also the CSR arrays of a BSR matrix; the
@@ -154,11 +158,13 @@ class BlockSystem:
                           shape=(b * n, b * n))
         r = rhs.reshape(-1)
         if self.backend == "cholmod":
-            from sksparse.cholmod import CholmodError, analyze
+            from sksparse.cholmod import CholmodError
+
+            from ..solvers import cholmod_analyze
 
             try:
                 if self._symbolic is None:
-                    self._symbolic = analyze(H, mode="supernodal", ordering_method="amd")
+                    self._symbolic = cholmod_analyze(H, self.ordering)
                 self._symbolic.cholesky_inplace(H)
             except CholmodError as exc:
                 raise NumericalError(f"{what}: system not positive definite ({exc})") from exc

@@ -77,7 +77,7 @@ class BallVolumeGaussNewton:
         self.boundary = boundary
         self.mu = regularization
         self.clip = CLIP_START
-        self.system = BlockSystem(pattern, pattern.tet_pair_positions(T), 3, solver=solver)
+        self.system = BlockSystem(pattern, pattern.tet_pair_positions(T), 3, solver=solver, ordering="metis")
 
     def direction(self, U: np.ndarray) -> np.ndarray:
         """Gauss-Newton displacement (n, 3); boundary vertices move in their tangent planes.
@@ -103,8 +103,12 @@ class BallVolumeGaussNewton:
         bidx = np.flatnonzero(self.boundary)
         T1, T2 = tangent_frames(U[bidx])
         Q[bidx] = np.stack([T1, T2, U[bidx]], axis=2)
-        Bl = np.einsum("kpi,kpq,kqj->kij", Q[P.row], blocks, Q[P.col])
-        gl = np.einsum("kpi,kp->ki", Q, g)
+        # only the blocks in a boundary vertex's row or column change (Q is the identity inside)
+        Bl = blocks
+        touch = np.flatnonzero(self.boundary[P.row] | self.boundary[P.col])
+        Bl[touch] = np.einsum("kpi,kpq,kqj->kij", Q[P.row[touch]], blocks[touch], Q[P.col[touch]])
+        gl = g.copy()
+        gl[bidx] = np.einsum("kpi,kp->ki", Q[bidx], g[bidx])
         # the radial coordinate of boundary vertices is fixed: identity row and column
         rad = np.zeros((n, 3), dtype=bool)
         rad[bidx, 2] = True
@@ -113,7 +117,8 @@ class BallVolumeGaussNewton:
         gl[rad] = 0.0
         y = self.system.solve(Bl, -gl, what="ball Gauss-Newton")
         y[rad] = 0.0
-        return np.einsum("kpi,ki->kp", Q, y)
+        y[bidx] = np.einsum("kpi,ki->kp", Q[bidx], y[bidx])
+        return y
 
 
 def refine_volume(U: np.ndarray, T: np.ndarray, vol_src: np.ndarray, pattern: TetLaplacianPattern,
