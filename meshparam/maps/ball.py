@@ -10,6 +10,7 @@ import numpy as np
 from ..bijectivity import folded_faces
 from ..geometry import face_areas
 from ..errors import MeshValidationError
+from ..amg import AMGDirichletSolver, amg_available
 from ..solvers import DirichletSolver, SolverName
 from ..tetbijectivity import inverted_tet_mask, tet_volume_metrics
 from ..tetlaplacian import TetLaplacianPattern, tet_volumes
@@ -31,6 +32,14 @@ GRAPH_REGULARIZATION = 1e-6
 #: on the 105K-tet deformed cube: steps 1-4 take D from 0.038 to 0.0038, the next six (1.5 s each)
 #: only to 0.0027.
 GN_REL_TOLERANCE = 0.1
+
+#: Above this many vertices the 3n x 3n Gauss-Newton factorization outgrows the memory and time
+#: targets (0.8 GB and 1.15 s a step at 20K vertices, growing like n^(4/3)): the refined method then
+#: runs :data:`LARGE_ITERATIONS` line-searched iterations of (4.20) and the untangling only, and
+#: ``solver="auto"`` solves them with AMG-preconditioned CG (:mod:`meshparam.amg`, pyamg) instead of
+#: a Cholesky factor that would need 2.6 GB at 1M tets.
+LARGE_VERTICES = 60_000
+LARGE_ITERATIONS = 10
 
 
 def normalize_solid(V: np.ndarray, T: np.ndarray):
@@ -89,6 +98,9 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
         Method of the boundary's equiareal sphere map (:func:`meshparam.spherical_area_preserving_map`).
     solver, backend, validate, name, return_result
         As in :func:`meshparam.spherical_conformal_map`; ``backend`` also serves the boundary map.
+        ``solver`` may also be ``"amg"``: the volume solves by AMG-preconditioned conjugate
+        gradients (:mod:`meshparam.amg`), which ``"auto"`` picks above :data:`LARGE_VERTICES`
+        vertices, where the refined method also leaves out its Gauss-Newton stage.
 
     Returns
     -------
@@ -130,7 +142,8 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
     Fb_local = Fb_local.reshape(-1, 3)
     if bverts.size == n:
         raise MeshValidationError(name, "no_interior_vertices", "every vertex is on the boundary")
-    sphere = spherical_area_preserving_map(Vn[bverts], Fb_local, method=boundary_method, solver=solver,
+    sphere = spherical_area_preserving_map(Vn[bverts], Fb_local, method=boundary_method,
+                                           solver="auto" if solver == "amg" else solver,
                                            backend=backend, validate=False, name=f"{name} (boundary)",
                                            return_result=True)
     timings["boundary_map"] = time.perf_counter() - t
@@ -141,11 +154,16 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
 
     # harmonic extension (step 4)
     t = time.perf_counter()
-    cap = max_iterations if max_iterations is not None else (10 if method == "paper" else 3)
+    large = n > LARGE_VERTICES
+    cap = max_iterations if max_iterations is not None else (
+        10 if method == "paper" else LARGE_ITERATIONS if large else 3)
     be = pick_backend(backend, T_work.shape[0] * (1 + cap))
     pattern = TetLaplacianPattern(T_work, n)
     graph = pattern.assemble_data(np.ones((T_work.shape[0], 6)))
-    dsolver = DirichletSolver(pattern, solver=solver, ordering="metis" if n > 20_000 else "amd")
+    if solver == "amg" or (solver == "auto" and large and amg_available()):
+        dsolver = AMGDirichletSolver(pattern)
+    else:
+        dsolver = DirichletSolver(pattern, solver=solver, ordering="metis" if n > 20_000 else "amd")
     g = dsolver.solve(_regularized(pattern, be.tet_laplacian_data(pattern, Vn, T_work), graph), fixed, X,
                       what="VSEM harmonic map (Alg. 4.4, step 4)")
     check_finite(g, "VSEM")
@@ -178,11 +196,15 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
     timings["vsem"] = time.perf_counter() - t
     n_gn = 0
     untangled = None
+    gn_solver = "auto" if solver == "amg" else solver
     if method == "refined":
         t = time.perf_counter()
-        g, n_gn = refine_volume(g, T_work, vs, pattern, fixed, boundary_faces=Fb, max_iterations=gn_iterations,
-                                solver=solver, volume_tolerance=2e-3, rel_tolerance=GN_REL_TOLERANCE,
-                                history=history)
+        if large:
+            log.info("%s: %d vertices: Gauss-Newton refinement skipped (above %d)", name, n, LARGE_VERTICES)
+        else:
+            g, n_gn = refine_volume(g, T_work, vs, pattern, fixed, boundary_faces=Fb, max_iterations=gn_iterations,
+                                    solver=gn_solver, volume_tolerance=2e-3, rel_tolerance=GN_REL_TOLERANCE,
+                                    history=history)
         timings["gauss_newton"] = time.perf_counter() - t
         if inverted_tet_mask(g, T_work).any() or folded_faces(g, Fb).size:
             t = time.perf_counter()
@@ -190,18 +212,19 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
             vol_share = vs * (4.0 * np.pi / 3.0 / vs.sum())
             face_share = share * (4.0 * np.pi / 3.0 / share.sum())
             g, untangled = untangle_ball_map(g, T_work, fixed, Fb, vol_share, face_share)
-            if untangled["free_vertices"] > 0.1 * n:
+            if untangled["free_vertices"] > 0.1 * n and not large:
                 # a tangle this wide (limbs with no interior vertex) leaves near-flat tets everywhere,
                 # which stall the damped Gauss-Newton steps: a barrier descent first
                 g, untangled["polish"] = polish_ball_map(g, T_work, fixed, Fb, vol_share, face_share,
                                                          iterations=int(min(3000, max(200, 3e6 / len(T_work)))))
             timings["untangle"] = time.perf_counter() - t
-            t = time.perf_counter()
-            g, more = refine_volume(g, T_work, vs, pattern, fixed, boundary_faces=Fb, max_iterations=gn_iterations,
-                                    solver=solver, volume_tolerance=2e-3, rel_tolerance=GN_REL_TOLERANCE,
-                                history=history)
-            n_gn += more
-            timings["gauss_newton"] += time.perf_counter() - t
+            if not large:
+                t = time.perf_counter()
+                g, more = refine_volume(g, T_work, vs, pattern, fixed, boundary_faces=Fb,
+                                        max_iterations=gn_iterations, solver=gn_solver, volume_tolerance=2e-3,
+                                        rel_tolerance=GN_REL_TOLERANCE, history=history)
+                n_gn += more
+                timings["gauss_newton"] += time.perf_counter() - t
         left = int(inverted_tet_mask(g, T_work).sum())
         if left:
             log.warning("%s: %d inverted tets remain after the refinement", name, left)
@@ -217,5 +240,6 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
                     timings=timings, metrics=metrics,
                     info={"boundary": sphere.report(), "n_boundary_vertices": int(bverts.size),
                           "gauss_newton_iterations": n_gn, "backend": be.describe(), "untangling": untangled,
-                          "factorizations": dsolver.factorizations})
+                          "factorizations": dsolver.factorizations, "volume_solver": type(dsolver).__name__,
+                          "gauss_newton": "skipped (large)" if (large and method == "refined") else None})
     return res
