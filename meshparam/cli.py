@@ -603,13 +603,7 @@ def run_ball(args, console: Console) -> int:
     _check_targets(src, [("OUT", out), ("the solid beside OUT", solid_path), ("--report", report_path),
                          ("--histogram", histogram)])
     if kind == "tet":
-        given = [flag for flag, value in (("--edge-length", args.edge_length),
-                                          ("--edge-length-fraction", args.edge_length_fraction),
-                                          ("--epsilon", args.epsilon), ("--max-faces", args.max_faces))
-                 if value is not None]
-        if given:
-            raise UsageError(f"{', '.join(given)} {'applies' if len(given) == 1 else 'apply'} only to a surface IN "
-                             f"(tetrahedralized first); {str(src)!r} is a tet mesh")
+        _reject_surface_options(args, src)
     options = _tetrahedralize_options(args)
     solver = _resolve_solver(args.solver)
     if histogram is not None:
@@ -711,6 +705,17 @@ def ball_report(src: Path, out: Path, solid: Path | None, V, info, result, *, me
         "map": details,
         "tetrahedralization": tetrahedralization,
     }
+
+
+def _reject_surface_options(args, src: Path) -> None:
+    """Usage error for tetrahedralization options given with a tet-mesh IN."""
+    given = [flag for flag, value in (("--edge-length", args.edge_length),
+                                      ("--edge-length-fraction", args.edge_length_fraction),
+                                      ("--epsilon", args.epsilon), ("--max-faces", args.max_faces))
+             if value is not None]
+    if given:
+        raise UsageError(f"{', '.join(given)} {'applies' if len(given) == 1 else 'apply'} only to a surface IN "
+                         f"(tetrahedralized first); {str(src)!r} is a tet mesh")
 
 
 def _ball_input_kind(src: Path) -> str:

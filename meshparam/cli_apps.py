@@ -96,12 +96,7 @@ def _load_solid(args, src: Path, console, cli):
     kind = cli._ball_input_kind(src)
     seconds = {}
     if kind == "tet":
-        given = [flag for flag, value in (("--edge-length", args.edge_length),
-                                          ("--edge-length-fraction", args.edge_length_fraction),
-                                          ("--epsilon", args.epsilon), ("--max-faces", args.max_faces))
-                 if value is not None]
-        if given:
-            raise cli.UsageError(f"{', '.join(given)} only apply to a surface IN; {str(src)!r} is a tet mesh")
+        cli._reject_surface_options(args, src)
         t = time.perf_counter()
         V, T = read_tet_mesh(src)
         seconds["read"] = time.perf_counter() - t
