@@ -194,7 +194,10 @@ def generate_hollow_shell(ctx, *, capacity: Annotated[float, Range(0, 1, min_inc
         (absolute, or None), ``balanced``, ``radius`` (of the sphere in the ball), ``min_thickness`` and
         ``thickness`` (wall-thickness statistics: ``min``, ``p5``, ``median``, ``mean``, ``max``,
         ``min_outer_to_inner``), ``cut_tets``; the shell's ``n_vertices``, ``n_faces``, ``n_tets``,
-        ``closed``, ``components``, ``euler``; ``self_intersecting_faces`` (None when not checked).
+        ``closed``, ``components``, ``euler``; ``self_intersecting_faces`` (None when not checked) and
+        ``self_intersecting_faces_outer``, those of them on the solid's own boundary (the inner wall lies
+        strictly inside the solid's tets and crosses nothing; a solid whose boundary touches itself, as
+        fTetWild's sometimes does in thin parts, passes that on).
 
     Raises
     ------
@@ -223,20 +226,26 @@ def generate_hollow_shell(ctx, *, capacity: Annotated[float, Range(0, 1, min_inc
     with _named_parameter_errors(ctx.filter_name, given):
         h = hollow_shell(found["V"], found["T"], found["U"], balance=balance, name=solid_label, **size)
     mid = ctx.add_layer(*h.shell, label=f"{solid_label} shell")
-    crossing = None
+    crossing = crossing_outer = None
     if check_self_intersections:
         try:
             ctx.ms.apply_filter("compute_selection_by_self_intersections_per_face")
             crossing = int(ctx.ms.current_mesh().selected_face_number())
+            selected = ctx.ms.current_mesh().face_selection_array()
             ctx.ms.apply_filter("set_selection_none")
+            # the shell's faces: the solid's own boundary first, then the inner wall
+            n_outer = len(h.shell[1]) - len(h.cavity[1])
+            crossing_outer = int(selected[:n_outer].sum())
         except pymeshlab.PyMeshLabException as exc:
             raise NativeFilterError(f"{ctx.filter_name}: native compute_selection_by_self_intersections_per_face: "
                                     f"pymeshlab: {str(exc).strip()}") from None
         if crossing:
-            log.warning("%s: %d shell faces intersect others", solid_label, crossing)
+            log.warning("%s: %d shell faces intersect others (%d of them on the solid's own boundary)", solid_label,
+                        crossing, crossing_outer)
     mesh = ctx.ms.mesh(mid)
     return {"mesh_id": mid, **_map_report(found), "sized_by": next(iter(size)), "capacity": h.capacity,
             "requested_capacity": h.requested_capacity, "requested_thickness": h.requested_thickness,
             "balanced": h.balanced, "radius": h.radius, "min_thickness": h.min_thickness, "thickness": dict(h.thickness),
             "cut_tets": int(h.cut_tets), "n_vertices": mesh.vertex_number(), "n_faces": mesh.face_number(),
-            "n_tets": int(len(h.shell_solid[1])), **_topology(ctx, mid), "self_intersecting_faces": crossing}
+            "n_tets": int(len(h.shell_solid[1])), **_topology(ctx, mid), "self_intersecting_faces": crossing,
+            "self_intersecting_faces_outer": crossing_outer}
