@@ -24,8 +24,9 @@ log = logging.getLogger(__name__)
 
 #: CG iterations after which the AMG hierarchy is rebuilt on the current matrix.
 REBUILD_ITERATIONS = 40
-#: Relative residual of each CG solve.
-RTOL = 1e-5
+#: Relative residual of each CG solve: the VSEM fixed point needs no more (at 1M tets 1e-4 gives D = 0.00694,
+#: 1e-8 gives 0.00696, and a third less time).
+RTOL = 1e-4
 
 
 def amg_available() -> bool:
