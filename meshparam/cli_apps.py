@@ -12,6 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from . import cli as _cli
+from . import cli_solid as _solid
 from .atomic import StagedOutputs
 from .io import SURFACE_FORMATS, write_surface
 from .tetio import TET_FORMATS, read_tet_mesh, write_tet_mesh
@@ -19,8 +21,8 @@ from .tetio import TET_FORMATS, read_tet_mesh, write_tet_mesh
 __all__ = ["add_subcommands"]
 
 
-def add_subcommands(sub, *, parents, cli) -> None:
-    """Add ``partition`` and ``hollow`` to the ``meshparam`` subparsers; ``cli`` is :mod:`meshparam.cli`."""
+def add_subcommands(sub, *, parents) -> None:
+    """Add ``partition`` and ``hollow`` to the ``meshparam`` subparsers."""
     from .apps.partition import SCHEMES
 
     formats = ", ".join(SURFACE_FORMATS)
@@ -49,9 +51,9 @@ def add_subcommands(sub, *, parents, cli) -> None:
     part.add_argument("--tet-format", choices=[f[1:] for f in TET_FORMATS], default="vtu",
                       help="format of the part tet meshes and of the ball map (default vtu)")
     part.add_argument("--no-tets", dest="tets", action="store_false", help="write no tet mesh per part")
-    _add_map_options(part, cli)
+    _add_map_options(part)
     part.add_argument("--no-picture", dest="picture", action="store_false", help="draw no parts.png")
-    part.set_defaults(handler=lambda args, console: run_partition(args, console, cli), command="partition")
+    part.set_defaults(handler=run_partition, command="partition")
 
     hollow = sub.add_parser(
         "hollow", parents=parents, help="hollow a solid to a printable shell (Sec. 7.2)",
@@ -75,28 +77,28 @@ def add_subcommands(sub, *, parents, cli) -> None:
     hollow.add_argument("--shell-tets", metavar="S", help=f"also write the shell's tets ({tet_formats})")
     hollow.add_argument("--report", metavar="R.json", help="write a JSON report; '-' for stdout")
     hollow.add_argument("--picture", metavar="P.png", help="write a PNG of three cuts through the shell")
-    _add_map_options(hollow, cli)
-    hollow.set_defaults(handler=lambda args, console: run_hollow(args, console, cli), command="hollow")
+    _add_map_options(hollow)
+    hollow.set_defaults(handler=run_hollow, command="hollow")
 
 
-def _add_map_options(parser, cli) -> None:
+def _add_map_options(parser) -> None:
     parser.add_argument("--map", metavar="MAP", help="ball map of IN (a tet mesh with IN's rows, e.g. written by "
                                                      "'meshparam ball'); computed with VSEM when omitted")
-    parser.add_argument("--method", choices=cli.BALL_METHODS, default="refined",
+    parser.add_argument("--method", choices=_cli.BALL_METHODS, default="refined",
                         help="VSEM variant when the map is computed (default refined)")
-    cli._add_solver_options(parser)
-    cli._add_tetrahedralize_options(parser, surface_only=True)
+    _cli._add_solver_options(parser)
+    _cli._add_tetrahedralize_options(parser, surface_only=True)
 
 
 # --------------------------------------------------------------------------------------------------
-def _load_solid(args, src: Path, console, cli):
+def _load_solid(args, src: Path, console):
     """(V, T, info, name, seconds, tetrahedralization report or None) of IN."""
     from .tetvalidation import validate_tet_mesh
 
-    kind = cli._ball_input_kind(src)
+    kind = _solid._ball_input_kind(src)
     seconds = {}
     if kind == "tet":
-        cli._reject_surface_options(args, src)
+        _solid._reject_surface_options(args, src)
         t = time.perf_counter()
         V, T = read_tet_mesh(src)
         seconds["read"] = time.perf_counter() - t
@@ -106,17 +108,17 @@ def _load_solid(args, src: Path, console, cli):
         seconds["validate"] = time.perf_counter() - t
         return V, T, info, src.name, seconds, None
     if args.map is not None:
-        raise cli.UsageError(f"--map needs a tet mesh IN with the map's rows; {str(src)!r} is a surface")
-    options = cli._tetrahedralize_options(args)
-    cli._require_pytetwild()
-    Vs, Fs, seconds["read"] = cli._read_surface_stage(src, console)
-    sinfo, seconds["validate"] = cli._validate(Vs, Fs, src.name, console)
-    V, T, info, seconds["tetrahedralize"] = cli._tetrahedralize(Vs, Fs, options, name=src.name, console=console)
-    return V, info.T, info, f"{src.name} (tetrahedralized)", seconds, cli.tetrahedralize_report(Vs, Fs, sinfo, V,
+        raise _cli.UsageError(f"--map needs a tet mesh IN with the map's rows; {str(src)!r} is a surface")
+    options = _solid._tetrahedralize_options(args)
+    _solid._require_pytetwild()
+    Vs, Fs, seconds["read"] = _solid._read_surface_stage(src, console)
+    sinfo, seconds["validate"] = _cli._validate(Vs, Fs, src.name, console)
+    V, T, info, seconds["tetrahedralize"] = _solid._tetrahedralize(Vs, Fs, options, name=src.name, console=console)
+    return V, info.T, info, f"{src.name} (tetrahedralized)", seconds, _solid.tetrahedralize_report(Vs, Fs, sinfo, V,
                                                                                                   info, options)
 
 
-def _ball(args, V, T, info, name, seconds, console, cli):
+def _ball(args, V, T, info, name, seconds, console):
     """The ball map: read from ``--map`` (its rows checked against IN's ``V`` and ``T``) or computed."""
     from .errors import MeshValidationError
 
@@ -130,13 +132,13 @@ def _ball(args, V, T, info, name, seconds, console, cli):
                                       f"{V.shape[0]} vertices and {len(info.T)} tets row for row")
         console.progress(f"read the ball map {args.map}")
         return U, None
-    solver = cli._resolve_solver(args.solver)
-    result, seconds["map"] = cli._ball_map(V, info, method=args.method, solver=solver, backend=args.backend,
+    solver = _cli._resolve_solver(args.solver)
+    result, seconds["map"] = _solid._ball_map(V, info, method=args.method, solver=solver, backend=args.backend,
                                            name=name, console=console)
     return result.U, result
 
 
-def run_partition(args, console, cli) -> int:
+def run_partition(args, console) -> int:
     """``meshparam partition IN OUTDIR``."""
     from .apps.partition import equal_volume_partition
     from .errors import ParameterError
@@ -145,14 +147,14 @@ def run_partition(args, console, cli) -> int:
     src = Path(args.input)
     folder = Path(args.output)
     if folder.exists() and not folder.is_dir():
-        raise cli.UsageError(f"OUTDIR {str(folder)!r} exists and is not a folder")
+        raise _cli.UsageError(f"OUTDIR {str(folder)!r} exists and is not a folder")
     if args.scheme == "octants" and args.parts != 8:
         raise ParameterError("--parts", args.parts, "8 for --scheme octants (use slabs or sectors for other counts)")
     if args.parts < 1:
         raise ParameterError("--parts", args.parts, "an integer >= 1")
     picture = args.picture and _matplotlib(console)
-    V, T, info, name, seconds, tet_report = _load_solid(args, src, console, cli)
-    U, result = _ball(args, V, T, info, name, seconds, console, cli)
+    V, T, info, name, seconds, tet_report = _load_solid(args, src, console)
+    U, result = _ball(args, V, T, info, name, seconds, console)
 
     console.progress(f"cutting into {args.parts} parts ({args.scheme}, {'balanced' if args.balance else 'plain'})")
     t = time.perf_counter()
@@ -192,15 +194,15 @@ def run_partition(args, console, cli) -> int:
         report = {
             "meshparam_version": __version__, "command": "partition", "input": str(src),
             "input_kind": "surface" if tet_report is not None else "tet", "output": str(folder),
-            **cli._solid_sizes(info), "scheme": args.scheme, "axis": args.axis, "parts": args.parts,
+            **_solid._solid_sizes(info), "scheme": args.scheme, "axis": args.axis, "parts": args.parts,
             "balanced": bool(args.balance), "volumes_normalized": [float(v) for v in part.volumes],
             "volume_sd": part.volume_sd, "volume_max_deviation": float(np.abs(part.volumes - 1 / args.parts).max()),
             "volume_total_normalized": part.volume_total, "cuts": part.levels, "cut_tets": part.cut_tets,
-            "part_files": entries, "seconds": cli._rounded(seconds),
+            "part_files": entries, "seconds": _cli._rounded(seconds),
             "map": None if result is None else {"method": args.method, "metrics": dict(result.metrics)},
             "tetrahedralization": tet_report,
         }
-        cli._write_report(staged, folder / "report.json", report)
+        _cli._write_report(staged, folder / "report.json", report)
     closed = sum(e["closed"] for e in entries)
     console.progress(f"done in {seconds['total']:.2f} s: {args.parts} parts, normalized volumes "
                      f"{min(part.volumes):.6f}-{max(part.volumes):.6f} (SD {part.volume_sd:.3g}, sum "
@@ -210,28 +212,28 @@ def run_partition(args, console, cli) -> int:
     return 0
 
 
-def run_hollow(args, console, cli) -> int:
+def run_hollow(args, console) -> int:
     """``meshparam hollow IN OUT``."""
     from .apps.hollow import hollow_shell
 
     t_start = time.perf_counter()
     src = Path(args.input)
     out = Path(args.output)
-    cli._check_mesh_target(out, "OUT")
+    _cli._check_mesh_target(out, "OUT")
     cavity_path = None if args.cavity is None else Path(args.cavity)
     tets_path = None if args.shell_tets is None else Path(args.shell_tets)
     report_path = None if args.report in (None, "-") else Path(args.report)
     picture = None if args.picture is None else Path(args.picture)
     if cavity_path is not None:
-        cli._check_mesh_target(cavity_path, "--cavity")
+        _cli._check_mesh_target(cavity_path, "--cavity")
     if tets_path is not None:
-        cli._check_tet_target(tets_path, "--shell-tets")
+        _cli._check_tet_target(tets_path, "--shell-tets")
     if picture is not None and picture.suffix.lower() != ".png":
-        raise cli.UsageError(f"--picture {str(picture)!r}: must be a .png file")
-    cli._check_targets(src, [("OUT", out), ("--cavity", cavity_path), ("--shell-tets", tets_path),
+        raise _cli.UsageError(f"--picture {str(picture)!r}: must be a .png file")
+    _cli._check_targets(src, [("OUT", out), ("--cavity", cavity_path), ("--shell-tets", tets_path),
                              ("--report", report_path), ("--picture", picture)])
     if picture is not None:
-        cli._require_matplotlib("--picture")
+        _cli._require_matplotlib("--picture")
     if args.capacity is not None and not 0 < args.capacity < 1:
         from .errors import ParameterError
 
@@ -240,8 +242,8 @@ def run_hollow(args, console, cli) -> int:
         from .errors import ParameterError
 
         raise ParameterError("--thickness", args.thickness, "a positive length in IN's units")
-    V, T, info, name, seconds, tet_report = _load_solid(args, src, console, cli)
-    U, result = _ball(args, V, T, info, name, seconds, console, cli)
+    V, T, info, name, seconds, tet_report = _load_solid(args, src, console)
+    U, result = _ball(args, V, T, info, name, seconds, console)
 
     what = f"thinnest wall {args.thickness:g}" if args.thickness is not None else \
         f"capacity {0.63 if args.capacity is None else args.capacity:g}"
@@ -268,16 +270,16 @@ def run_hollow(args, console, cli) -> int:
         report = {
             "meshparam_version": __version__, "command": "hollow", "input": str(src),
             "input_kind": "surface" if tet_report is not None else "tet", "output": str(out),
-            **cli._solid_sizes(info), "balanced": bool(args.balance),
+            **_solid._solid_sizes(info), "balanced": bool(args.balance),
             "requested_capacity": h.requested_capacity, "requested_thickness": h.requested_thickness,
             "capacity": h.capacity, "radius": h.radius, "min_thickness": h.min_thickness, "thickness": h.thickness,
             "shell": {"n_vertices": int(len(h.shell[0])), "n_faces": int(len(h.shell[1])),
                       "n_tets": int(len(h.shell_solid[1])), **topology},
-            "cut_tets": h.cut_tets, "thickness_search": h.searches, "seconds": cli._rounded(seconds),
+            "cut_tets": h.cut_tets, "thickness_search": h.searches, "seconds": _cli._rounded(seconds),
             "map": None if result is None else {"method": args.method, "metrics": dict(result.metrics)},
             "tetrahedralization": tet_report,
         }
-        text = cli._write_report(staged, report_path, report)
+        text = _cli._write_report(staged, report_path, report)
     console.progress(f"done in {seconds['total']:.2f} s: capacity {h.capacity:.6f}, thinnest wall "
                      f"{h.min_thickness:.4g} (median {h.thickness['median']:.4g}), shell "
                      f"{'watertight' if topology['closed'] else 'NOT closed'}, {topology['components']} "

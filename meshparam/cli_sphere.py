@@ -1,0 +1,143 @@
+"""``meshparam sphere IN OUT``: a closed genus-0 surface onto the unit sphere (CEM or SEM)."""
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+from . import __version__
+from .atomic import StagedOutputs
+from .cli import (Console, UsageError, _check_mesh_target, _check_targets, _require_matplotlib, _resolve_solver,
+                  _validate)
+from .io import read_surface, write_surface
+
+__all__ = ["run_sphere", "sphere_report"]
+
+
+def run_sphere(args, console: Console) -> int:
+    """``meshparam sphere IN OUT``: read, validate, map, write (see the module docstring)."""
+    t_start = time.perf_counter()
+    src = Path(args.input)
+    out = Path(args.output)
+    report_path = None if args.report in (None, "-") else Path(args.report)
+    picture = None if args.picture is None else Path(args.picture)
+
+    if args.algorithm is not None and args.method != "equiareal":
+        raise UsageError(f"--algorithm {args.algorithm} applies only to --method equiareal "
+                         f"(got --method {args.method})")
+    _check_mesh_target(out, "OUT")
+    if picture is not None and picture.suffix.lower() != ".png":
+        raise UsageError(f"--picture {str(picture)!r}: the picture must be a .png file, "
+                         f"got extension {picture.suffix!r}")
+    _check_targets(src, [("OUT", out), ("--report", report_path), ("--picture", picture)])
+    solver = _resolve_solver(args.solver)
+    if picture is not None:
+        _require_matplotlib("--picture")
+
+    seconds = {}
+    t = time.perf_counter()
+    V, F = read_surface(src)
+    seconds["read"] = time.perf_counter() - t
+    console.progress(f"reading {src} ({len(V)} vertices, {len(F)} faces) {seconds['read']:.2f} s")
+
+    info, seconds["validate"] = _validate(V, F, src.name, console)
+    result, seconds["map"] = _map(V, F, method=args.method, algorithm=args.algorithm or "refined",
+                                  solver=solver, backend=args.backend, name=src.name, console=console)
+
+    with StagedOutputs() as staged:
+        t = time.perf_counter()
+        console.progress(f"writing {out}")
+        if out.suffix.lower() == ".stl":
+            console.progress("  note: STL stores float32 corners per facet and no vertex rows: radii are exact "
+                             "to about 1e-7, and the rows read back follow IN's only if IN is STL too")
+        write_surface(staged.path_for(out), result.U, F)
+        seconds["write"] = time.perf_counter() - t
+        if picture is not None:
+            t = time.perf_counter()
+            console.progress(f"drawing {picture}")
+            from .render import render_sphere_map
+
+            render_sphere_map(V, F, result.U, staged.path_for(picture),
+                              title=f"{src.name}: {_method_label(args.method, args.algorithm)} map")
+            seconds["picture"] = time.perf_counter() - t
+        seconds["total"] = time.perf_counter() - t_start
+        report = sphere_report(src, out, V, F, info, result, method=args.method,
+                               algorithm=args.algorithm, solver=solver, seconds=seconds)
+        text = json.dumps(report, indent=2)
+        if report_path is not None:
+            with open(staged.path_for(report_path), "x", encoding="utf-8") as fh:
+                fh.write(text + "\n")
+                fh.flush()
+                os.fsync(fh.fileno())
+    console.progress(_summary(seconds["total"], result.metrics))
+    if args.report == "-":
+        console.result(text)
+    return 0
+
+
+def sphere_report(src: Path, out: Path | None, V, F, info, result, *, method: str, algorithm, solver: str,
+                  seconds: dict) -> dict:
+    """JSON-ready report of one sphere map.
+
+    Keys: ``meshparam_version``, ``input``, ``output``, ``n_vertices``, ``n_faces``, ``input_orientation``
+    (+1 outward, -1 inward), ``input_min_angle_deg``, ``method`` (``conformal``/``equiareal``),
+    ``algorithm`` (``refined``/``paper`` for equiareal, else null), ``solver`` (the backend used),
+    ``seconds`` (per stage: read, validate, map, write, picture when drawn, total), ``iterations``,
+    ``repaired_faces``, ``metrics`` (:func:`meshparam.metrics.sphere_distortion`) and ``map`` (the
+    map's own :meth:`MapResult.report` without the metrics: energy history, timings of its stages,
+    ...).
+    """
+    details = result.report()
+    details.pop("metrics", None)  # reported once, at the top level
+    return {
+        "meshparam_version": __version__,
+        "input": str(src),
+        "output": None if out is None else str(out),
+        "n_vertices": int(len(V)),
+        "n_faces": int(len(F)),
+        "input_orientation": int(info.orientation),
+        "input_min_angle_deg": float(info.min_angle_deg),
+        "method": method,
+        "algorithm": (algorithm or "refined") if method == "equiareal" else None,
+        "solver": solver,
+        "seconds": {k: round(float(v), 6) for k, v in seconds.items()},
+        "iterations": int(result.iterations),
+        "repaired_faces": int(result.repaired_faces),
+        "metrics": dict(result.metrics),
+        "map": details,
+    }
+
+
+def _map(V, F, *, method: str, algorithm: str, solver: str, name: str, console: Console, backend: str = "auto"):
+    from . import spherical_area_preserving_map, spherical_conformal_map
+
+    console.progress(f"mapping: {_method_label(method, algorithm, solver)} ...")
+    t = time.perf_counter()
+    if method == "conformal":
+        result = spherical_conformal_map(V, F, solver=solver, backend=backend, validate=False, name=name,
+                                         return_result=True)
+    else:
+        result = spherical_area_preserving_map(V, F, method=algorithm, solver=solver, backend=backend,
+                                               validate=False, name=name, return_result=True)
+    seconds = time.perf_counter() - t
+    console.progress(f"  {result.iterations} iterations, {seconds:.2f} s")
+    folds = result.metrics.get("folded_faces", 0)
+    if folds:
+        console.warning(f"{name}: {folds} folded faces remain in the {method} map "
+                        f"(repaired {result.repaired_faces}); the map is not bijective")
+    return result, seconds
+
+
+def _method_label(method: str, algorithm, solver: str | None = None) -> str:
+    extra = "" if solver is None else f", solver {solver}"
+    if method == "conformal":
+        return f"conformal (CEM{extra})"
+    return f"equiareal (SEM {algorithm or 'refined'}{extra})"
+
+
+def _summary(total, metrics: dict) -> str:
+    head = "" if total is None else f"done in {total:.2f} s: "
+    return (f"{head}angle distortion {metrics['angle_distortion_mean_deg']:.3g}° mean "
+            f"(SD {metrics['angle_distortion_sd_deg']:.3g}°), area distortion {metrics['area_distortion']:.3g} "
+            f"(ratio SD {metrics['area_ratio_sd']:.3g}), {metrics['folded_faces']} folded faces")
