@@ -25,7 +25,6 @@ import logging
 import time
 
 import numpy as np
-import scipy.sparse as sp
 
 from ..tetlaplacian import tet_volumes
 
@@ -84,14 +83,13 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
         info.update(inverted_after=0, folded_after=0, seconds=time.perf_counter() - t0)
         return U, info
 
-    adjacency = _vertex_adjacency(T, n)
     seeds = np.zeros(n, dtype=bool)
     seeds[T[bad_t].ravel()] = True
     seeds[faces[bad_f].ravel()] = True
     t_scale = float(vol_src.mean())
     f_scale = float(face_share.mean())
     for round_ in range(max_rounds):
-        free = _grow(seeds, adjacency, rings * 2 ** round_)
+        free = _grow(seeds, T, rings * 2 ** round_)
         info["rounds"] = round_ + 1
         info["free_vertices"] = int(free.sum())
         tets = np.flatnonzero(free[T].any(axis=1))
@@ -146,21 +144,24 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
         P[on_sphere] /= np.linalg.norm(P[on_sphere], axis=1, keepdims=True)
         trial = U.copy()
         trial[idx] = P
-        left_t = int((tet_volumes(trial, T) <= 0).sum())
-        left_f = int((_cone_dets(trial, faces) <= 0).sum())
+        # only the elements touching the moved vertices can have changed sign
+        trial_t, trial_f = bad_t.copy(), bad_f.copy()
+        trial_t[tets] = tet_volumes(trial, T[tets]) <= 0
+        trial_f[tris] = _cone_dets(trial, faces[tris]) <= 0
+        left_t, left_f = int(trial_t.sum()), int(trial_f.sum())
         log.info("untangling round %d: %d free vertices, penalty %.3g after %d iterations, %d inverted tets and "
                  "%d folded boundary faces left", round_ + 1, idx.size, res.fun, res.nit, left_t, left_f)
-        if left_t + left_f < int((tet_volumes(U, T) <= 0).sum() + (_cone_dets(U, faces) <= 0).sum()):
-            U = trial
+        if left_t + left_f < int(bad_t.sum() + bad_f.sum()):
+            U, bad_t, bad_f = trial, trial_t, trial_f
         if left_t == 0 and left_f == 0:
             break
         if free.all():
             break
         seeds = np.zeros(n, dtype=bool)
-        seeds[T[tet_volumes(U, T) <= 0].ravel()] = True
-        seeds[faces[_cone_dets(U, faces) <= 0].ravel()] = True
-    info["inverted_after"] = int((tet_volumes(U, T) <= 0).sum())
-    info["folded_after"] = int((_cone_dets(U, faces) <= 0).sum())
+        seeds[T[bad_t].ravel()] = True
+        seeds[faces[bad_f].ravel()] = True
+    info["inverted_after"] = int(bad_t.sum())
+    info["folded_after"] = int(bad_f.sum())
     info["seconds"] = time.perf_counter() - t0
     return U, info
 
@@ -170,17 +171,12 @@ def _scatter(g, rows, values):
         g[:, axis] += np.bincount(rows, weights=values[:, axis], minlength=g.shape[0])
 
 
-def _vertex_adjacency(T, n):
-    pairs = np.array([(a, b) for a in range(4) for b in range(4) if a != b])
-    rows = T[:, pairs[:, 0]].ravel()
-    cols = T[:, pairs[:, 1]].ravel()
-    return sp.csr_matrix((np.ones(rows.size, dtype=np.int8), (rows, cols)), shape=(n, n))
-
-
-def _grow(seeds, adjacency, rings):
+def _grow(seeds, T, rings):
+    """``seeds`` grown by ``rings`` rings of tet neighbours (vertex masks; one pass over the tets a ring)."""
     free = seeds.copy()
     for _ in range(rings):
-        free = free | (adjacency @ free.astype(np.int8) > 0)
+        touched = free[T].any(axis=1)
+        free[T[touched].ravel()] = True
     return free
 
 
