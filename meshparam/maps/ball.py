@@ -33,12 +33,12 @@ GRAPH_REGULARIZATION = 1e-6
 #: only to 0.0027.
 GN_REL_TOLERANCE = 0.1
 
-#: Above this many vertices the 3n x 3n Gauss-Newton factorization outgrows the memory and time
-#: targets (0.8 GB and 1.15 s a step at 20K vertices, growing like n^(4/3)): the refined method then
-#: runs :data:`LARGE_ITERATIONS` line-searched iterations of (4.20) and the untangling only, and
-#: ``solver="auto"`` solves them with AMG-preconditioned CG (:mod:`meshparam.amg`, pyamg) instead of
-#: a Cholesky factor that would need 2.6 GB at 1M tets.
-LARGE_VERTICES = 60_000
+#: Above this many vertices the 3n x 3n Gauss-Newton factorization outgrows the memory target
+#: (measured: 0.8 GB at 19.7K vertices, 1.45 GB and 33 s at 32.8K, growing like n^(4/3) in memory):
+#: the refined method then runs :data:`LARGE_ITERATIONS` line-searched iterations of (4.20) and the
+#: untangling only, and ``solver="auto"`` solves them with AMG-preconditioned CG (:mod:`meshparam.amg`,
+#: pyamg) instead of a Cholesky factor that would need 2.6 GB at 1M tets.
+LARGE_VERTICES = 40_000
 LARGE_ITERATIONS = 10
 
 
