@@ -92,7 +92,7 @@ def generate_tetrahedral_mesh(ctx, *,
 # --------------------------------------------------------------------------------------------------
 @register(preconditions=(TET_MESH_ATTACHED,))
 def generate_ball_volume_preserving_parametrization(
-        ctx, *, method: Literal["refined", "paper"] = "refined",
+        ctx, *, method: Literal["refined", "fast", "paper"] = "refined",
         max_iterations: Annotated[int, Range(0, 1000)] = 0,
         gn_iterations: Annotated[int, Range(0, 1000)] = 30,
         tolerance: Annotated[float, Positive] = 1e-6,
@@ -106,11 +106,13 @@ def generate_ball_volume_preserving_parametrization(
 
     Parameters
     ----------
-    method : {'refined', 'paper'}, default 'refined'
+    method : {'refined', 'fast', 'paper'}, default 'refined'
         ``'paper'``: Alg. 4.4 as published (10 iterations); ``'refined'``: line-searched iterations,
-        then a Gauss-Newton refinement that untangles inverted tets.
+        then a Gauss-Newton refinement and the untangling of inverted tets; ``'fast'``: 10
+        line-searched iterations and the untangling (the paper's distortion, no inverted tet).
     max_iterations : int, default 0
-        Cap on the iterations of (4.20); 0 means the method's own (10 for ``'paper'``, 3 for ``'refined'``).
+        Cap on the iterations of (4.20); 0 means the method's own (10 for ``'paper'`` and ``'fast'``, 3 for
+        ``'refined'``).
     gn_iterations : int, default 30
         Cap on the Gauss-Newton steps of ``'refined'``.
     tolerance : float, default 1e-06

@@ -68,7 +68,7 @@ __all__ = ["main"]
 PROG = "meshparam"
 METHODS = ("conformal", "equiareal")
 ALGORITHMS = ("refined", "paper")
-BALL_METHODS = ("refined", "paper")
+BALL_METHODS = ("refined", "fast", "paper")
 SOLVERS = ("auto", "cholmod", "scipy")
 DEFAULT_DEMO_DIR = "meshparam-demo"
 
@@ -194,7 +194,9 @@ def build_parser() -> argparse.ArgumentParser:
     ball.add_argument("output", metavar="OUT", help=f"output tet mesh ({tet_formats}); must not be IN")
     ball.add_argument("--method", choices=BALL_METHODS, default="refined",
                       help="refined (default; Gauss-Newton with the boundary gliding on the sphere, no "
-                           "inverted tet, no folded boundary face) or paper (Alg. 4.4 as published)")
+                           "inverted tet, no folded boundary face), fast (Alg. 4.4's iterations, line-searched, "
+                           "then the untangling: the paper's distortion and speed, no inverted tet) or paper "
+                           "(Alg. 4.4 as published)")
     _add_solver_options(ball)
     ball.add_argument("--report", metavar="R.json",
                       help="write a JSON report (sizes, seconds per stage, iterations, volume distortion, "

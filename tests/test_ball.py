@@ -96,6 +96,18 @@ def _boundary_setup(V, T):
     return Fb, boundary, vol * (4 * np.pi / 3 / vol.sum()), area * (4 * np.pi / 3 / area.sum())
 
 
+def test_fast_has_the_papers_distortion_without_its_inverted_tets():
+    V, T = shared_tet("spot_tet.mesh")
+    paper = ball_volume_preserving_map(V, T, method="paper", return_result=True)
+    fast = ball_volume_preserving_map(V, T, method="fast", return_result=True)
+    assert paper.metrics["inverted_tets"] > 0
+    _contract(V, T, fast.U)
+    assert fast.metrics["boundary_folded_faces"] == 0
+    assert fast.info["gauss_newton"] == "skipped (fast)" and fast.info["gauss_newton_iterations"] == 0
+    assert fast.info["untangling"]["inverted_before"] > 0
+    assert fast.metrics["total_volume_distortion"] <= 1.05 * paper.metrics["total_volume_distortion"]
+
+
 def test_boundary_tangles_are_untangled_on_the_sphere():
     # swapping two boundary vertices' images folds boundary faces and inverts tets that the
     # interior cannot fix: the untangling moves boundary vertices along the sphere

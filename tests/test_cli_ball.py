@@ -129,7 +129,7 @@ def test_ball_on_a_surface_writes_the_solid(tmp_path, capsys, ico_obj):
     ["ball", "{in}", "{tmp}/out.mesh", "--edge-length", "0.1"],         # surface IN only
     ["ball", "{in}", "{tmp}/out.mesh", "--report", "{in}"],             # report over IN
     ["ball", "{in}", "{tmp}/missing/out.mesh"],                         # no such folder
-    ["ball", "{in}", "{tmp}/out.mesh", "--method", "fast"],             # argparse choice
+    ["ball", "{in}", "{tmp}/out.mesh", "--method", "quick"],            # argparse choice
     ["tetrahedralize", "{in}", "{tmp}/out.obj"],                        # OUT must be a tet mesh
     ["tetrahedralize", "{in}", "{tmp}/out.mesh", "--edge-length", "1", "--edge-length-fraction", "0.1"],
     ["tetrahedralize", "{in}", "{tmp}/out.mesh", "--edge-length-fraction", "2"],

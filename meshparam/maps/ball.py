@@ -68,7 +68,7 @@ def _regularized(data_pattern: TetLaplacianPattern, data: np.ndarray, graph: np.
     return data + GRAPH_REGULARIZATION * scale / max(np.abs(graph[data_pattern.diag_pos]).mean(), 1e-300) * graph
 
 
-def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "refined",
+def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined", "fast"] = "refined",
                                max_iterations: int | None = None, tolerance: float = 1e-6,
                                boundary_method: Literal["refined", "paper"] = "refined", gn_iterations: int = 30,
                                solver: SolverName = "auto", backend: str = "auto", validate: bool = True,
@@ -80,13 +80,16 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
     V : (n, 3) float array
     T : (k, 4) int array
         Tetrahedra of a connected solid whose boundary is one closed genus-0 manifold surface.
-    method : {"refined", "paper"}
+    method : {"refined", "fast", "paper"}
         ``"paper"``: Alg. 4.4 as published: harmonic extension of the boundary map, then the
         iteration (4.20) until the stretch energy decreases by less than ``tolerance`` (at most 10
         iterations). ``"refined"`` (default): three line-searched iterations of (4.20) (a step
         that raises the energy is shortened, not taken), then the Gauss-Newton refinement of
         :mod:`meshparam.maps.volume_newton`: boundary vertices glide on the sphere, inverted tets
-        are untangled, and no step inverts a tet or folds a boundary face.
+        are untangled, and no step inverts a tet or folds a boundary face. ``"fast"``: the paper's
+        iterations, line-searched, then the untangling of :mod:`meshparam.maps.untangle`: the
+        paper's distortion at the paper's cost, with no inverted tet (what ``"refined"`` does
+        above :data:`LARGE_VERTICES` vertices).
     max_iterations : int, optional
         Cap on the iterations of (4.20) (default 10 for ``"paper"``, 3 for ``"refined"``).
     gn_iterations : int
@@ -117,8 +120,8 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
     """
     from ..tetvalidation import boundary_faces, validate_tet_mesh
 
-    if method not in ("paper", "refined"):
-        raise ValueError(f"method must be 'paper' or 'refined', got {method!r}")
+    if method not in ("paper", "refined", "fast"):
+        raise ValueError(f"method must be 'paper', 'refined' or 'fast', got {method!r}")
     t0 = time.perf_counter()
     V = np.asarray(V, dtype=np.float64)
     T = np.asarray(T)
@@ -156,7 +159,7 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
     t = time.perf_counter()
     large = n > LARGE_VERTICES
     cap = max_iterations if max_iterations is not None else (
-        10 if method == "paper" else LARGE_ITERATIONS if large else 3)
+        10 if method == "paper" else LARGE_ITERATIONS if (large or method == "fast") else 3)
     be = pick_backend(backend, T_work.shape[0] * (1 + cap))
     pattern = TetLaplacianPattern(T_work, n)
     graph = pattern.assemble_data(np.ones((T_work.shape[0], 6)))
@@ -177,7 +180,7 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
         data = _regularized(pattern, be.tet_stretch_laplacian_data(pattern, Vn, T_work, g), graph)
         f = dsolver.solve(data, fixed, g, what="VSEM iteration (4.20)")
         Ef = scaled_stretch_energy(vs, T_work, f)
-        if method == "refined":
+        if method != "paper":
             lam = 1.0
             while not (np.isfinite(Ef) and Ef < Eg) and lam > 1e-3:
                 lam *= 0.5
@@ -197,11 +200,12 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
     n_gn = 0
     untangled = None
     gn_solver = "auto" if solver == "amg" else solver
-    if method == "refined":
+    skip_gn = large or method == "fast"
+    if method != "paper":
         t = time.perf_counter()
-        if large:
+        if large and method == "refined":
             log.info("%s: %d vertices: Gauss-Newton refinement skipped (above %d)", name, n, LARGE_VERTICES)
-        else:
+        if not skip_gn:
             g, n_gn = refine_volume(g, T_work, vs, pattern, fixed, boundary_faces=Fb, max_iterations=gn_iterations,
                                     solver=gn_solver, volume_tolerance=2e-3, rel_tolerance=GN_REL_TOLERANCE,
                                     history=history)
@@ -218,7 +222,7 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
                 g, untangled["polish"] = polish_ball_map(g, T_work, fixed, Fb, vol_share, face_share,
                                                          iterations=int(min(3000, max(200, 3e6 / len(T_work)))))
             timings["untangle"] = time.perf_counter() - t
-            if not large:
+            if not skip_gn:
                 t = time.perf_counter()
                 g, more = refine_volume(g, T_work, vs, pattern, fixed, boundary_faces=Fb,
                                         max_iterations=gn_iterations, solver=gn_solver, volume_tolerance=2e-3,
@@ -241,5 +245,6 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined"] = "r
                     info={"boundary": sphere.report(), "n_boundary_vertices": int(bverts.size),
                           "gauss_newton_iterations": n_gn, "backend": be.describe(), "untangling": untangled,
                           "factorizations": dsolver.factorizations, "volume_solver": type(dsolver).__name__,
-                          "gauss_newton": "skipped (large)" if (large and method == "refined") else None})
+                          "gauss_newton": ("skipped (large)" if (large and method == "refined") else
+                                           "skipped (fast)" if method == "fast" else None)})
     return res
