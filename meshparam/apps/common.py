@@ -60,5 +60,6 @@ def mapped_solid(V, T, U=None, *, name: str = "mesh", method: str = "refined", s
     if inverted.any():
         raise MeshValidationError(name, "map_not_bijective",
                                   f"{int(inverted.sum())} of {len(Tp)} tets are inverted or flat in the ball map "
-                                  f"(first: tet {int(np.flatnonzero(inverted)[0])}); the parts would overlap")
+                                  f"(first: tet {int(np.flatnonzero(inverted)[0])}); pieces cut through it would overlap "
+                                  "(use the refined or fast map)")
     return MappedSolid(V=V, T=Tp, U=U, volume=float(info.volume), map_seconds=seconds, map_metrics=metrics)

@@ -219,8 +219,8 @@ def _shell_for_thickness(solid, base, outer, thickness, total, name):
     value, mesh, cut = wall(lo)
     if value < thickness:
         raise ParameterError("thickness", thickness,
-                             f"at most {value:.6g} for {name}: even a cavity of capacity "
-                             f"{searches[-1]['capacity']:.3g} leaves a wall that thin")
+                             f"at most {value:.6g} for {name} (a cavity of {100 * searches[-1]['capacity']:.1f}% "
+                             f"of the volume already leaves walls that thin)")
     best = (lo, mesh, cut)
     for _ in range(40):
         mid = 0.5 * (lo + hi)
