@@ -160,6 +160,20 @@ def test_slabs_and_sectors_have_equal_volumes_and_lie_in_their_region(scheme, pa
         assert np.all(np.diff(tops) > 0)
 
 
+def test_inward_oriented_tets_give_outward_parts():
+    # every tet negatively oriented (consistent, only inward): the parts still face outward
+    V, T = ball_grid(5)
+    flipped = T[:, [0, 2, 1, 3]]
+    part = equal_volume_partition(V @ ELLIPSOID, flipped, V)
+    assert part.volume_sd < 1e-12
+    from meshparam.geometry import signed_volume
+
+    for Vs, Fs in part.surfaces:
+        assert surface_topology(Vs, Fs)["closed"] and signed_volume(Vs, Fs) > 0
+    shell = hollow_shell(V, flipped, V, capacity=0.5)
+    assert shell.capacity == pytest.approx(0.5, abs=1e-12) and signed_volume(*shell.shell) > 0
+
+
 def test_partition_rejects_bad_parameters():
     V, T = ball_grid(2)
     for kwargs in ({"parts": 0, "scheme": "slabs"}, {"parts": 3}, {"parts": 2.5, "scheme": "slabs"},
