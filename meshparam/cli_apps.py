@@ -159,7 +159,7 @@ def run_partition(args, console) -> int:
     console.progress(f"cutting into {args.parts} parts ({args.scheme}, {'balanced' if args.balance else 'plain'})")
     t = time.perf_counter()
     part = equal_volume_partition(V, info.T, U, parts=args.parts, scheme=args.scheme, axis=args.axis,
-                                  balance=args.balance, name=name)
+                                  balance=args.balance, name=name, validate=False)
     seconds["partition"] = time.perf_counter() - t
     folder.mkdir(parents=True, exist_ok=True)
     sext, text = "." + args.surface_format, "." + args.tet_format
@@ -169,7 +169,7 @@ def run_partition(args, console) -> int:
         t = time.perf_counter()
         if tet_report is not None:
             write_tet_mesh(staged.path_for(folder / f"solid{text}"), V, info.T)
-        write_tet_mesh(staged.path_for(folder / f"ball{text}"), U, info.T)
+        write_tet_mesh(staged.path_for(folder / f"ball{text}"), U, T)  # IN's tet rows, as 'meshparam ball' writes them
         for k, ((Vs, Fs), (Vt, Tt)) in enumerate(zip(part.surfaces, part.solids)):
             stem = f"part_{k:0{digits}d}"
             write_surface(staged.path_for(folder / f"{stem}{sext}"), Vs, Fs)
@@ -249,7 +249,8 @@ def run_hollow(args, console) -> int:
         f"capacity {0.63 if args.capacity is None else args.capacity:g}"
     console.progress(f"hollowing ({what}, {'balanced' if args.balance else 'plain'} radius)")
     t = time.perf_counter()
-    h = hollow_shell(V, info.T, U, capacity=args.capacity, thickness=args.thickness, balance=args.balance, name=name)
+    h = hollow_shell(V, info.T, U, capacity=args.capacity, thickness=args.thickness, balance=args.balance, name=name,
+                     validate=False)
     seconds["hollow"] = time.perf_counter() - t
     topology = surface_topology(*h.shell)
     with StagedOutputs() as staged:

@@ -92,14 +92,7 @@ def render_sphere_map(V, F, U, path, *, title: str | None = None, max_faces: int
     >>> render_sphere_map(V, F, U, "spot.png", title="spot")    # doctest: +SKIP
     """
     path = Path(path)
-    if path.suffix.lower() != ".png":
-        raise MeshParamError(f"{path.name}: a picture must be a .png file, got extension {path.suffix!r}")
-    try:
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
-    except ImportError:
-        raise BackendUnavailableError(
-            f"{path.name}: drawing a picture needs matplotlib: pip install matplotlib") from None
+    Figure = _figure_class(path)
 
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
@@ -116,8 +109,7 @@ def render_sphere_map(V, F, U, path, *, title: str | None = None, max_faces: int
     rng = np.random.default_rng(seed)
 
     rows = len(maps)
-    fig = Figure(figsize=(13, 4.3 * rows + 0.5), dpi=dpi)
-    FigureCanvasAgg(fig)
+    fig = new_figure(Figure, (13, 4.3 * rows + 0.5), dpi)
     top = 1.0 - 0.8 / (4.3 * rows + 0.5)
     grid = fig.add_gridspec(rows, 5, width_ratios=[1.0, 1.0, 0.035, 0.38, 1.05], left=0.02, right=0.98,
                             top=top, bottom=0.1 / rows, wspace=0.08, hspace=0.3)
@@ -200,14 +192,33 @@ def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
     return np.eye(3) + s * K + (1 - c) * K @ K
 
 
-def _draw_mesh(ax, X, F, values, R, orientation, limit, max_faces, rng):
-    """Painter's algorithm: cull back faces, sort far to near, one PolyCollection; return (mappable, skipped)."""
-    from matplotlib import colormaps
-    from matplotlib.cm import ScalarMappable
-    from matplotlib.collections import PolyCollection
-    from matplotlib.colors import Normalize
+def _figure_class(path: Path):
+    """matplotlib's ``Figure`` for a picture at ``path``; refuses a path not ending in ``.png``."""
+    if path.suffix.lower() != ".png":
+        raise MeshParamError(f"{path.name}: a picture must be a .png file, got extension {path.suffix!r}")
+    try:
+        from matplotlib.figure import Figure
+    except ImportError:
+        raise BackendUnavailableError(
+            f"{path.name}: drawing a picture needs matplotlib: pip install matplotlib") from None
+    return Figure
 
-    P = X @ R.T
+
+def new_figure(Figure, figsize, dpi: int):
+    """A figure on its own Agg canvas (no pyplot state)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    fig = Figure(figsize=figsize, dpi=dpi)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def paint_faces(ax, P, F, rgba, orientation, max_faces, rng) -> int:
+    """Painter's algorithm on the projected points ``P`` (screen x, y, depth): back faces culled,
+    the rest sorted far to near, coloured ``rgba`` (one row per face) shaded by a headlight, one
+    PolyCollection; the axes fitted to ``P``. Returns the visible faces left out (above ``max_faces``)."""
+    from matplotlib.collections import PolyCollection
+
     N = orientation * face_normals_unnormalized(P, F)
     length = np.linalg.norm(N, axis=1)
     visible = np.flatnonzero(N[:, 2] > 0)
@@ -215,22 +226,28 @@ def _draw_mesh(ax, X, F, values, R, orientation, limit, max_faces, rng):
     if visible.size > max_faces:
         skipped = visible.size - max_faces
         visible = np.sort(rng.choice(visible, size=max_faces, replace=False))
-    depth = P[F[visible], 2].mean(axis=1)
-    order = visible[np.argsort(depth, kind="stable")]
-
-    norm = Normalize(-limit, limit)
-    cmap = colormaps["RdBu_r"]
-    rgba = cmap(norm(values[order]))
+    order = visible[np.argsort(P[F[visible], 2].mean(axis=1), kind="stable")]
+    shaded = np.array(rgba[order], dtype=np.float64, copy=True)
     lambert = np.clip((N[order] @ _LIGHT) / np.maximum(length[order], np.finfo(float).tiny), 0.0, 1.0)
-    rgba[:, :3] *= (0.35 + 0.65 * lambert)[:, None]
-    polygons = P[F[order]][:, :, :2]
-    collection = PolyCollection(polygons, facecolors=rgba, edgecolors=rgba, linewidths=0.15,
-                                antialiaseds=False)
-    ax.add_collection(collection)
+    shaded[:, :3] *= (0.35 + 0.65 * lambert)[:, None]
+    ax.add_collection(PolyCollection(P[F[order]][:, :, :2], facecolors=shaded, edgecolors=shaded, linewidths=0.15,
+                                     antialiaseds=False))
     lo, hi = P[:, :2].min(axis=0), P[:, :2].max(axis=0)
     pad = 0.03 * float((hi - lo).max())
     ax.set_xlim(lo[0] - pad, hi[0] + pad)
     ax.set_ylim(lo[1] - pad, hi[1] + pad)
     ax.set_aspect("equal")
     ax.axis("off")
+    return skipped
+
+
+def _draw_mesh(ax, X, F, values, R, orientation, limit, max_faces, rng):
+    """The surface coloured by ``values`` on a symmetric diverging scale; returns (mappable, skipped)."""
+    from matplotlib import colormaps
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
+
+    norm = Normalize(-limit, limit)
+    cmap = colormaps["RdBu_r"]
+    skipped = paint_faces(ax, X @ R.T, F, cmap(norm(values)), orientation, max_faces, rng)
     return ScalarMappable(norm=norm, cmap=cmap), skipped

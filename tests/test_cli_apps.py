@@ -148,3 +148,18 @@ def test_partition_of_a_surface_tetrahedralizes_first(tmp_path, capsys):
     data = json.loads((out / "report.json").read_text())
     assert data["input_kind"] == "surface" and data["tetrahedralization"] is not None
     np.testing.assert_allclose(data["volumes_normalized"], 1 / 3, atol=1e-9)
+
+
+def test_the_ball_map_written_by_partition_serves_hollow_on_an_inward_solid(tmp_path):
+    # every tet negatively oriented (consistent): ball.vtu keeps IN's tet rows, so --map accepts it
+    from tetmeshes import ball_grid
+
+    V, T = ball_grid(4)
+    src = tmp_path / "inward.vtu"
+    write_tet_mesh(src, V * np.array([2.0, 1.0, 0.5]), T[:, [0, 2, 1, 3]])
+    assert main(["partition", str(src), str(tmp_path / "parts"), "-q", "--no-picture"]) == 0
+    _, Tb = read_tet_mesh(tmp_path / "parts" / "ball.vtu")
+    np.testing.assert_array_equal(Tb, T[:, [0, 2, 1, 3]])
+    assert main(["hollow", str(src), str(tmp_path / "shell.stl"), "--map", str(tmp_path / "parts" / "ball.vtu"),
+                 "-q"]) == 0
+    assert surface_topology(*read_surface(tmp_path / "shell.stl"))["closed"]

@@ -21,8 +21,11 @@ class MappedSolid:
 
 
 def mapped_solid(V, T, U=None, *, name: str = "mesh", method: str = "refined", solver: str = "auto",
-                 backend: str = "auto") -> MappedSolid:
+                 backend: str = "auto", validate: bool = True) -> MappedSolid:
     """Validate a solid, compute its ball map if ``U`` is None, and check that the map is bijective.
+
+    ``validate=False`` skips :func:`meshparam.tetvalidation.validate_tet_mesh` for a caller that has
+    run it already: ``T`` must then be its positively oriented tets (``info.T``).
 
     Raises
     ------
@@ -35,11 +38,16 @@ def mapped_solid(V, T, U=None, *, name: str = "mesh", method: str = "refined", s
     import time
 
     from ..tetbijectivity import inverted_tet_mask
+    from ..tetlaplacian import tet_volumes
     from ..tetvalidation import validate_tet_mesh
 
     V = np.asarray(V, dtype=np.float64)
-    info = validate_tet_mesh(V, T, name=name)
-    Tp = np.asarray(info.T, dtype=np.int64)
+    if validate:
+        info = validate_tet_mesh(V, T, name=name)
+        Tp, volume = np.asarray(info.T, dtype=np.int64), float(info.volume)
+    else:
+        Tp = np.asarray(T, dtype=np.int64)
+        volume = float(np.abs(tet_volumes(V, Tp)).sum())
     seconds, metrics = 0.0, None
     if U is None:
         from ..maps.ball import ball_volume_preserving_map
@@ -62,4 +70,4 @@ def mapped_solid(V, T, U=None, *, name: str = "mesh", method: str = "refined", s
                                   f"{int(inverted.sum())} of {len(Tp)} tets are inverted or flat in the ball map "
                                   f"(first: tet {int(np.flatnonzero(inverted)[0])}); pieces cut through it would overlap "
                                   "(use the refined or fast map)")
-    return MappedSolid(V=V, T=Tp, U=U, volume=float(info.volume), map_seconds=seconds, map_metrics=metrics)
+    return MappedSolid(V=V, T=Tp, U=U, volume=volume, map_seconds=seconds, map_metrics=metrics)

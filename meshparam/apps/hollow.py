@@ -63,7 +63,7 @@ class Hollow:
 
 def hollow_shell(V, T, U=None, *, capacity: float | None = None, thickness: float | None = None,
                  balance: bool = True, name: str = "mesh", method: str = "refined", solver: str = "auto",
-                 backend: str = "auto") -> Hollow:
+                 backend: str = "auto", validate: bool = True) -> Hollow:
     """Hollow a solid to a shell whose cavity holds ``capacity`` of its volume (Sec. 7.2, Fig. 7.2).
 
     Parameters
@@ -83,6 +83,8 @@ def hollow_shell(V, T, U=None, *, capacity: float | None = None, thickness: floa
         True (default): the sphere's radius is set so that the cavity's volume *in the solid* is
         exactly ``capacity`` (to round-off); False: radius ``capacity ** (1/3)``, as the paper
         does, so the achieved capacity shows the map's volume distortion.
+    name, method, solver, backend, validate
+        As in :func:`meshparam.apps.common.mapped_solid`.
 
     Returns
     -------
@@ -117,21 +119,24 @@ def hollow_shell(V, T, U=None, *, capacity: float | None = None, thickness: floa
             or not np.isfinite(thickness) or thickness <= 0:
         raise ParameterError("thickness", thickness, "a positive length in the solid's units")
 
-    solid = mapped_solid(V, T, U, name=name, method=method, solver=solver, backend=backend)
+    solid = mapped_solid(V, T, U, name=name, method=method, solver=solver, backend=backend, validate=validate)
     outer = boundary_faces(solid.T)
-    total = LevelCutMesh(solid.V, solid.U, solid.T).region_volume(None)
+    total = solid.volume
     searches = []
     if thickness is None:
         r0 = capacity ** (1.0 / 3.0)
         base, refinements = _refined(solid, (0.5 * r0, min(1.0, r0 + 0.2)))
-        level, mesh, cut = _shell_for_capacity(base, capacity, total, balance)
+        field = _radius_field(base)
+        level = _capacity_level(base, field, capacity, total) if balance else capacity ** (2.0 / 3.0)
+        mesh, cut = _carve(base, field, level)
+        cavity = mesh.region_surface(0)
+        stats = _thickness(solid.V, outer, cavity)
     else:
         base, refinements = _refined(solid, (0.1, 1.0))
-        level, mesh, cut, searches = _shell_for_thickness(solid, base, outer, float(thickness), total, name)
-    cavity = mesh.region_surface(0)
+        level, mesh, cut, cavity, stats, searches = _shell_for_thickness(solid, base, outer, float(thickness),
+                                                                         total, name)
     shell = _shell_surface(solid.V, outer, cavity)
     built = mesh.region_volume(0) / total
-    stats = _thickness(cavity[0], solid.V, outer, shell, cavity)
     return Hollow(shell=shell, cavity=cavity, shell_solid=mesh.region_solid(1), capacity=float(built),
                   radius=float(np.sqrt(level)), thickness=stats, requested_capacity=capacity,
                   requested_thickness=None if thickness is None else float(thickness), balanced=bool(balance),
@@ -174,64 +179,57 @@ def _radius_field(base) -> np.ndarray:
     """``|Y|^2`` per vertex, and 1 on the solid's boundary (refinement puts boundary midpoints on
     chords, inside the sphere: the cavity must not reach them)."""
     field = np.einsum("ij,ij->i", base.Y, base.Y)
-    field[np.unique(boundary_faces(base.T))] = np.maximum(field[np.unique(boundary_faces(base.T))], 1.0)
+    on_boundary = np.unique(boundary_faces(base.T))
+    field[on_boundary] = np.maximum(field[on_boundary], 1.0)
     return field
 
 
-def _carve(base, level):
+def _carve(base, field, level):
     mesh = LevelCutMesh(base.X, base.Y, base.T)
-    cut = mesh.cut(_radius_field(base), level, above=1, below=0)
+    cut = mesh.cut(field, level, above=1, below=0)
     return mesh, cut
 
 
-def _capacity_level(base, capacity, total):
+def _capacity_level(base, field, capacity, total):
     """Squared radius whose preimage encloses ``capacity`` of the solid's volume."""
-    field = _radius_field(base)
     return base.level_for_volume(field, (1.0 - capacity) * total, None, bracket=(0.0, 1.0))
 
 
-def _shell_for_capacity(base, capacity, total, balance):
-    if balance:
-        level = _capacity_level(base, capacity, total)
-    else:
-        level = capacity ** (2.0 / 3.0)
-    mesh, cut = _carve(base, level)
-    return level, mesh, cut
-
-
 def _shell_for_thickness(solid, base, outer, thickness, total, name):
-    """Largest cavity with no wall thinner than ``thickness``: bisection on the squared radius."""
+    """Largest cavity with no wall thinner than ``thickness``: bisection on the squared radius.
+
+    Returns ``(level, mesh, cut tets, cavity, thickness statistics, search log)`` of that cavity.
+    """
+    field = _radius_field(base)
     searches = []
 
     def wall(level):
-        mesh, cut = _carve(base, level)
+        mesh, cut = _carve(base, field, level)
         cavity = mesh.region_surface(0)
-        shell = _shell_surface(solid.V, outer, cavity)
-        thin = _thickness(cavity[0], solid.V, outer, shell, cavity)
-        value = min(thin["min"], thin["min_outer_to_inner"])
+        stats = _thickness(solid.V, outer, cavity)
+        value = min(stats["min"], stats["min_outer_to_inner"])
         searches.append({"radius": float(np.sqrt(level)), "capacity": mesh.region_volume(0) / total,
                          "min_thickness": float(value)})
-        return value, mesh, cut
+        return value, (level, mesh, cut, cavity, stats)
 
     # the smallest cavity tried holds 0.1 % of the volume: smaller ones shrink to a few tets
-    lo = _capacity_level(base, 1e-3, total)
-    hi = _capacity_level(base, 1.0 - 1e-3, total)
-    value, mesh, cut = wall(lo)
+    lo = _capacity_level(base, field, 1e-3, total)
+    hi = _capacity_level(base, field, 1.0 - 1e-3, total)
+    value, best = wall(lo)
     if value < thickness:
         raise ParameterError("thickness", thickness,
                              f"at most {value:.6g} for {name} (a cavity of {100 * searches[-1]['capacity']:.1f}% "
                              f"of the volume already leaves walls that thin)")
-    best = (lo, mesh, cut)
     for _ in range(40):
         mid = 0.5 * (lo + hi)
-        value, mesh, cut = wall(mid)
+        value, found = wall(mid)
         if value >= thickness:
-            lo, best = mid, (mid, mesh, cut)
+            lo, best = mid, found
         else:
             hi = mid
         if hi - lo < 1e-4 * hi:
             break
-    return best[0], best[1], best[2], searches
+    return (*best, searches)
 
 
 def _shell_surface(V, outer, cavity):
@@ -243,17 +241,17 @@ def _shell_surface(V, outer, cavity):
     return np.vstack([V[used], Vc]), np.vstack([remap[outer], Fc[:, ::-1] + used.size])
 
 
-def _thickness(inner_vertices, V, outer, shell, cavity) -> dict:
-    """Wall thickness: distances between the inner wall and the outer surface, both ways."""
+def _thickness(V, outer, cavity) -> dict:
+    """Wall thickness: distances between the inner wall ``cavity`` and the outer surface, both ways."""
     import igl
 
-    Vo = np.ascontiguousarray(V)
-    Fo = np.ascontiguousarray(outer, dtype=np.int64)
-    d2 = igl.point_mesh_squared_distance(np.ascontiguousarray(inner_vertices), Vo, Fo)[0]
-    d = np.sqrt(np.maximum(d2, 0.0))
     Vc, Fc = cavity
     if len(Fc) == 0:
         raise ValueError("the cavity is empty: no tet reaches inside the requested sphere")
+    Vo = np.ascontiguousarray(V)
+    Fo = np.ascontiguousarray(outer, dtype=np.int64)
+    d2 = igl.point_mesh_squared_distance(np.ascontiguousarray(Vc), Vo, Fo)[0]
+    d = np.sqrt(np.maximum(d2, 0.0))
     used = np.unique(Fo)
     back = igl.point_mesh_squared_distance(np.ascontiguousarray(Vo[used]), np.ascontiguousarray(Vc),
                                            np.ascontiguousarray(Fc, dtype=np.int64))[0]

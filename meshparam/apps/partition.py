@@ -59,7 +59,8 @@ class Partition:
 
 def equal_volume_partition(V, T, U=None, *, parts: int = 8, scheme: Literal["octants", "slabs", "sectors"] = "octants",
                            axis: Literal["x", "y", "z"] = "z", balance: bool = True, name: str = "mesh",
-                           method: str = "refined", solver: str = "auto", backend: str = "auto") -> Partition:
+                           method: str = "refined", solver: str = "auto", backend: str = "auto",
+                           validate: bool = True) -> Partition:
     """Cut a solid into ``parts`` pieces of equal volume by cutting its ball map (Sec. 7.1, Fig. 7.1).
 
     Parameters
@@ -84,6 +85,8 @@ def equal_volume_partition(V, T, U=None, *, parts: int = 8, scheme: Literal["oct
         a time (z, then y in each half, then x in each quarter), so the balanced planes of
         different halves differ slightly. False: the ball's own equal-volume cuts, as in the
         paper; the parts' volumes then measure the map's volume distortion.
+    name, method, solver, backend, validate
+        As in :func:`meshparam.apps.common.mapped_solid`.
 
     Returns
     -------
@@ -110,7 +113,7 @@ def equal_volume_partition(V, T, U=None, *, parts: int = 8, scheme: Literal["oct
     >>> part.volumes, part.volume_sd                   # doctest: +SKIP
     """
     parts = _check_parts(parts, scheme, axis)
-    solid = mapped_solid(V, T, U, name=name, method=method, solver=solver, backend=backend)
+    solid = mapped_solid(V, T, U, name=name, method=method, solver=solver, backend=backend, validate=validate)
     mesh = LevelCutMesh(solid.V, solid.U, solid.T)
     total = mesh.region_volume(None)
     k = _AXES[axis]

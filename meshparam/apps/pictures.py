@@ -11,27 +11,9 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import write_atomic
-from ..errors import BackendUnavailableError, MeshParamError
-from ..geometry import face_normals_unnormalized
-from ..render import _camera, _rotation
+from ..render import _camera, _figure_class, _rotation, new_figure, paint_faces
 
 __all__ = ["render_partition", "render_shell_section"]
-
-_LIGHT = np.array([0.35, 0.45, 1.0]) / np.linalg.norm([0.35, 0.45, 1.0])
-
-
-def _figure(path: Path, size):
-    if path.suffix.lower() != ".png":
-        raise MeshParamError(f"{path.name}: a picture must be a .png file, got extension {path.suffix!r}")
-    try:
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
-    except ImportError:
-        raise BackendUnavailableError(f"{path.name}: drawing a picture needs matplotlib: pip install matplotlib") \
-            from None
-    fig = Figure(figsize=size, dpi=110)
-    FigureCanvasAgg(fig)
-    return fig
 
 
 def render_partition(surfaces, path, *, title: str | None = None, explode: float = 0.25,
@@ -48,44 +30,24 @@ def render_partition(surfaces, path, *, title: str | None = None, explode: float
         Each part is moved away from the solid's centre by this fraction of its centroid's offset.
     """
     from matplotlib import colormaps
-    from matplotlib.collections import PolyCollection
 
     path = Path(path)
-    fig = _figure(path, (12, 5.6))
+    fig = new_figure(_figure_class(path), (12, 5.6), 110)
     allV = np.vstack([V for V, _ in surfaces])
-    allF = np.vstack([F + off for (V, F), off in zip(surfaces, np.cumsum([0] + [len(V) for V, _ in surfaces]))])
+    offsets = np.cumsum([0] + [len(V) for V, _ in surfaces])
+    allF = np.vstack([F + off for (_, F), off in zip(surfaces, offsets)])
     centre = allV.mean(axis=0)
     scale = max(float(np.linalg.norm(allV - centre, axis=1).max()), np.finfo(float).tiny)
     colours = colormaps["tab10" if len(surfaces) <= 10 else "tab20"]
-    X, F, colour = [], [], []
-    offset = 0
-    for k, (V, Fk) in enumerate(surfaces):
-        shift = explode * (V.mean(axis=0) - centre)
-        X.append((V - centre + shift) / scale)
-        F.append(Fk + offset)
-        colour.append(np.repeat(np.asarray(colours(k % colours.N))[None, :], len(Fk), axis=0))
-        offset += len(V)
-    X, F, colour = np.vstack(X), np.vstack(F), np.vstack(colour)
+    X = np.vstack([(V - centre + explode * (V.mean(axis=0) - centre)) / scale for V, _ in surfaces])
+    rgba = np.vstack([np.repeat(np.asarray(colours(k % colours.N))[None, :], len(F), axis=0)
+                      for k, (_, F) in enumerate(surfaces)])
     R = _camera(allV, allF)
     flip = _rotation(np.array([0.0, 1.0, 0.0]), np.pi)
+    rng = np.random.default_rng(0)
     for i, (rot, label) in enumerate(((R, "front"), (R @ flip, "back"))):
         ax = fig.add_subplot(1, 2, i + 1)
-        P = X @ rot.T
-        N = face_normals_unnormalized(P, F)
-        visible = np.flatnonzero(N[:, 2] > 0)
-        if visible.size > max_faces:
-            visible = np.sort(np.random.default_rng(0).choice(visible, size=max_faces, replace=False))
-        order = visible[np.argsort(P[F[visible], 2].mean(axis=1), kind="stable")]
-        rgba = colour[order].copy()
-        length = np.maximum(np.linalg.norm(N[order], axis=1), np.finfo(float).tiny)
-        rgba[:, :3] *= (0.35 + 0.65 * np.clip(N[order] @ _LIGHT / length, 0, 1))[:, None]
-        ax.add_collection(PolyCollection(P[F[order]][:, :, :2], facecolors=rgba, edgecolors=rgba, linewidths=0.1,
-                                         antialiaseds=False))
-        lo, hi = P[:, :2].min(axis=0), P[:, :2].max(axis=0)
-        ax.set_xlim(lo[0], hi[0])
-        ax.set_ylim(lo[1], hi[1])
-        ax.set_aspect("equal")
-        ax.axis("off")
+        paint_faces(ax, X @ rot.T, allF, rgba, 1.0, max_faces, rng)
         ax.set_title(label, fontsize=10)
     fig.suptitle(title or f"{len(surfaces)} parts", fontsize=11)
     write_atomic(path, lambda fh: fig.savefig(fh, format="png"))
@@ -134,7 +96,7 @@ def render_shell_section(V, T, path, *, title: str | None = None) -> Path:
     from matplotlib.collections import PolyCollection
 
     path = Path(path)
-    fig = _figure(path, (13, 4.8))
+    fig = new_figure(_figure_class(path), (13, 4.8), 110)
     V = np.asarray(V, dtype=np.float64)
     centre = V.mean(axis=0)
     for i, axis in enumerate("xyz"):

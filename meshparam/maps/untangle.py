@@ -108,34 +108,14 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
         m = support.size
 
         def energy(x):
-            P = x.reshape(-1, 3)
-            norm = np.linalg.norm(P[on_sphere], axis=1, keepdims=True)
-            Q = P.copy()
-            Q[on_sphere] = P[on_sphere] / norm
+            Q, norm = _retract(x.reshape(-1, 3), on_sphere)
             X = base.copy()
             X[free_local] = Q
-            p = [X[Tl[:, a]] for a in range(4)]
-            d1, d2, d3 = p[1] - p[0], p[2] - p[0], p[3] - p[0]
-            N1, N2, N3 = np.cross(d3, d2), np.cross(d1, d3), np.cross(d2, d1)
-            vol = -np.einsum("ij,ij->i", d1, N1) / 6.0
+            vol, tet_grads, det, face_grads = _element_volumes(X, Tl, Fl)
             s = np.maximum(0.0, t_target - vol) / t_scale
-            a, b, c = X[Fl[:, 0]], X[Fl[:, 1]], X[Fl[:, 2]]
-            bc, ca, ab = np.cross(b, c), np.cross(c, a), np.cross(a, b)
-            det = np.einsum("ij,ij->i", a, bc) / 6.0
             sf = np.maximum(0.0, f_target - det) / f_scale
-            E = float(s @ s + sf @ sf)
-            g = np.zeros((m, 3))
-            wt = (-2.0 * s / t_scale / 6.0)[:, None]
-            for corner, grad in ((0, N1 + N2 + N3), (1, -N1), (2, -N2), (3, -N3)):
-                _scatter(g, Tl[:, corner], grad * wt)
-            wf = (-2.0 * sf / f_scale / 6.0)[:, None]
-            for corner, grad in ((0, bc), (1, ca), (2, ab)):
-                _scatter(g, Fl[:, corner], grad * wf)
-            G = g[free_local]
-            q = Q[on_sphere]
-            gb = G[on_sphere]
-            G[on_sphere] = (gb - (gb * q).sum(axis=1, keepdims=True) * q) / norm
-            return E, G.ravel()
+            g = _gradient(m, Tl, tet_grads, -2.0 * s / t_scale, Fl, face_grads, -2.0 * sf / f_scale)
+            return float(s @ s + sf @ sf), _pull_back(g[free_local], Q, on_sphere, norm).ravel()
 
         res = minimize(energy, U[idx].ravel(), jac=True, method="L-BFGS-B",
                        options={"maxiter": max_iterations, "maxfun": 2 * max_iterations, "gtol": 1e-16,
@@ -164,6 +144,43 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
     info["folded_after"] = int(bad_f.sum())
     info["seconds"] = time.perf_counter() - t0
     return U, info
+
+
+def _retract(P, on_sphere):
+    """``P`` with the rows ``on_sphere`` put on the unit sphere (``x = p / |p|``), and their lengths."""
+    norm = np.linalg.norm(P[on_sphere], axis=1, keepdims=True)
+    X = P.copy()
+    X[on_sphere] = P[on_sphere] / norm
+    return X, norm
+
+
+def _pull_back(G, X, on_sphere, norm):
+    """A gradient in ``x`` as one in ``p`` on the retracted rows (``dx/dp = (I - x x^T) / |p|``)."""
+    q, gb = X[on_sphere], G[on_sphere]
+    G[on_sphere] = (gb - (gb * q).sum(axis=1, keepdims=True) * q) / norm
+    return G
+
+
+def _element_volumes(X, T, F):
+    """Signed tet volumes and boundary cone volumes ``det(a, b, c) / 6``, with their corner gradients."""
+    p = [X[T[:, a]] for a in range(4)]
+    d1, d2, d3 = p[1] - p[0], p[2] - p[0], p[3] - p[0]
+    N1, N2, N3 = np.cross(d3, d2), np.cross(d1, d3), np.cross(d2, d1)
+    vol = -np.einsum("ij,ij->i", d1, N1) / 6.0
+    a, b, c = X[F[:, 0]], X[F[:, 1]], X[F[:, 2]]
+    bc, ca, ab = np.cross(b, c), np.cross(c, a), np.cross(a, b)
+    det = np.einsum("ij,ij->i", a, bc) / 6.0
+    return vol, ((N1 + N2 + N3) / 6.0, -N1 / 6.0, -N2 / 6.0, -N3 / 6.0), det, (bc / 6.0, ca / 6.0, ab / 6.0)
+
+
+def _gradient(m, T, tet_grads, d_vol, F, face_grads, d_det):
+    """``sum d_vol * dvol/dx + sum d_det * ddet/dx`` gathered onto the ``m`` vertices."""
+    g = np.zeros((m, 3))
+    for corner, grad in enumerate(tet_grads):
+        _scatter(g, T[:, corner], grad * d_vol[:, None])
+    for corner, grad in enumerate(face_grads):
+        _scatter(g, F[:, corner], grad * d_det[:, None])
+    return g
 
 
 def _scatter(g, rows, values):
@@ -205,17 +222,8 @@ def polish_ball_map(U, T, boundary, faces, vol_src, face_share, *, iterations: i
     c = face_share / face_share.sum()
 
     def energy(x):
-        P = x.reshape(-1, 3)
-        norm = np.linalg.norm(P[boundary], axis=1, keepdims=True)
-        X = P.copy()
-        X[boundary] = P[boundary] / norm
-        p = [X[T[:, a]] for a in range(4)]
-        d1, d2, d3 = p[1] - p[0], p[2] - p[0], p[3] - p[0]
-        N1, N2, N3 = np.cross(d3, d2), np.cross(d1, d3), np.cross(d2, d1)
-        vol = -np.einsum("ij,ij->i", d1, N1) / 6.0
-        a, b, cc = X[faces[:, 0]], X[faces[:, 1]], X[faces[:, 2]]
-        bc, ca, ab = np.cross(b, cc), np.cross(cc, a), np.cross(a, b)
-        det = np.einsum("ij,ij->i", a, bc) / 6.0
+        X, norm = _retract(x.reshape(-1, 3), boundary)
+        vol, tet_grads, det, face_grads = _element_volumes(X, T, faces)
         if (vol <= 0).any() or (det <= 0).any():
             return np.inf, None
         total, cone = vol.sum(), det.sum()
@@ -224,15 +232,8 @@ def polish_ball_map(U, T, boundary, faces, vol_src, face_share, *, iterations: i
         E = float(w @ (lr * lr) + face_weight * (c @ (lf * lf)))
         dv = 2.0 * w * lr / vol - (2.0 * w * lr).sum() / total
         df = face_weight * (2.0 * c * lf / det - (2.0 * c * lf).sum() / cone)
-        g = np.zeros((n, 3))
-        for corner, grad in ((0, N1 + N2 + N3), (1, -N1), (2, -N2), (3, -N3)):
-            _scatter(g, T[:, corner], grad * (dv / 6.0)[:, None])
-        for corner, grad in ((0, bc), (1, ca), (2, ab)):
-            _scatter(g, faces[:, corner], grad * (df / 6.0)[:, None])
-        q = X[boundary]
-        gb = g[boundary]
-        g[boundary] = (gb - (gb * q).sum(axis=1, keepdims=True) * q) / norm
-        return E, g.ravel()
+        g = _gradient(n, T, tet_grads, dv, faces, face_grads, df)
+        return E, _pull_back(g, X, boundary, norm).ravel()
 
     x, E0, E, steps = _lbfgs(energy, np.array(U, dtype=np.float64).ravel(), iterations=iterations, memory=memory)
     P = x.reshape(-1, 3)
