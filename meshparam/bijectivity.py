@@ -7,7 +7,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .geometry import corner_angles
+from .geometry import corner_angles, triple_products
 from .maps.stereographic import inverse_stereographic, stereographic
 
 log = logging.getLogger(__name__)
@@ -20,7 +20,7 @@ def face_dets(U: np.ndarray, F: np.ndarray) -> np.ndarray:
     equals the determinant.) Its sign does not change when the vertices are rescaled onto the
     sphere.
     """
-    return np.einsum("ij,ij->i", U[F[:, 0]], np.cross(U[F[:, 1]], U[F[:, 2]]))
+    return triple_products(U, F)
 
 
 def folded_faces(U: np.ndarray, F: np.ndarray, *, orientation: float = 1.0) -> np.ndarray:

@@ -108,25 +108,22 @@ class DirichletSolver:
         if self.backend == "cholmod":
             from sksparse.cholmod import CholmodError
 
-            d = np.array(data, dtype=float, copy=True)
-            touch = fixed[P.row] | fixed[P.col]
-            d[touch] = 0.0
-            d[P.diag_pos[fixed]] = 1.0
-            rhs[fixed] = x[fixed]
             if reuse is not None and reuse in self._cache:
-                sol = self._cache[reuse](rhs)
+                factor, idx = self._cache[reuse]
             else:
-                A = P.matrix(d)
                 try:
-                    if self._symbolic is None:
-                        self._symbolic = cholmod_analyze(A, self.ordering)
-                    self._symbolic.cholesky_inplace(A)
-                    sol = self._symbolic(rhs)
+                    factor, idx = self._factor(data, fixed, free, A_full)
                 except CholmodError as exc:
                     raise NumericalError(f"{what}: interior block is not positive definite ({exc})") from exc
                 self.factorizations += 1
                 if reuse is not None:
-                    self._cache[reuse] = self._symbolic.copy()
+                    self._cache[reuse] = (factor, idx)
+            if idx is None:
+                rhs[fixed] = x[fixed]
+                sol = factor(rhs)
+            else:
+                sol = np.array(x, copy=True)
+                sol[idx] = factor(rhs[idx])
         else:
             idx = np.flatnonzero(free)
             if reuse is not None and reuse in self._cache:
@@ -156,6 +153,38 @@ class DirichletSolver:
                                  f"(relative residual {resid / max(scale, 1e-300):.1e})")
         out = np.where(fixed[:, None], x, sol)
         return out[:, 0] if squeeze else out
+
+
+    def _factor(self, data, fixed, free, A_full):
+        """Numeric factorization for the set ``fixed``: (factor, None) on the full pattern with the rows and
+        columns of B replaced by the identity, or (factor, free indices) of the sliced block ``A_II``.
+
+        The full pattern shares one symbolic analysis among all sets; a small interior block (under
+        :data:`SLICE_FRACTION` of the rows) is cheaper sliced and analysed on its own (measured on a
+        50K-vertex surface: 14 ms against 77 ms for an 8.7K-vertex interior). The shared analysis is kept
+        symbolic and copied for each factorization (0.3 ms; copying a numeric factor takes 11 ms).
+        """
+        P = self.pattern
+        n_free = int(free.sum())
+        if n_free < SLICE_FRACTION * P.n:
+            idx = np.flatnonzero(free)
+            A_II = A_full[idx][:, idx].tocsc()
+            factor = cholmod_analyze(A_II, self.ordering)
+            factor.cholesky_inplace(A_II)
+            return factor, idx
+        d = np.array(data, dtype=float, copy=True)
+        d[fixed[P.row] | fixed[P.col]] = 0.0
+        d[P.diag_pos[fixed]] = 1.0
+        A = P.matrix(d)
+        if self._symbolic is None:
+            self._symbolic = cholmod_analyze(A, self.ordering)
+        factor = self._symbolic.copy()
+        factor.cholesky_inplace(A)
+        return factor, None
+
+
+#: A Dirichlet block with fewer free rows than this fraction is sliced and analysed on its own.
+SLICE_FRACTION = 0.5
 
 
 def cholmod_analyze(A, ordering: str = "amd"):

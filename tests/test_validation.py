@@ -345,3 +345,30 @@ def test_suzanne_after_fan_triangulation():
     assert found["duplicate_faces"].startswith("1 face")
     err = rejected(V, F)
     assert err.defect == "duplicate_faces"  # the most fundamental of those
+
+
+@pytest.mark.parametrize("case", ["welded_tetrahedra", "icosphere", "welded_icospheres"])
+def test_fan_count_by_pointer_doubling_equals_connected_components(case):
+    # the closed-manifold fast path (cycles of the corner permutation) against the general corner graph
+    from meshparam import validation as val
+
+    if case == "welded_tetrahedra":
+        V1, F1 = tetrahedron()
+        F = np.vstack([F1, np.array([3, 4, 5, 6])[tetrahedron(offset=(0.0, 0.0, 1.0))[1]]])
+    elif case == "icosphere":
+        F = icosphere(3)[1]
+    else:  # two icospheres sharing vertex 0 of each: a pinch of valence 10
+        F1 = icosphere(2)[1]
+        n1 = F1.max() + 1
+        F2 = np.where(F1 == 0, 0, F1 + n1 - 1)
+        F = np.vstack([F1, F2])
+    F = F.astype(np.int64)
+    n = int(F.max()) + 1
+    tail, head = F.ravel(), F[:, [1, 2, 0]].ravel()
+    key = np.minimum(tail, head) * n + np.maximum(tail, head)
+    by_edge = np.argsort(key, kind="stable")
+    _, edge_of = np.unique(key, return_inverse=True)
+    fast = val._fans_of_closed_manifold(F, tail, edge_of.ravel(), by_edge, n)
+    slow = val._fans(F, tail, head, edge_of.ravel(), by_edge, n)
+    assert np.array_equal(fast, slow)
+    assert (fast > 1).sum() == (0 if case == "icosphere" else 1)

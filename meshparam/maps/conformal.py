@@ -36,7 +36,9 @@ def most_regular_face(V: np.ndarray, F: np.ndarray) -> int:
     """Index of the face whose edge lengths deviate least from their mean (Alg. 4.1, step 2)."""
     e = np.stack([np.linalg.norm(V[F[:, (k + 1) % 3]] - V[F[:, k]], axis=1) for k in range(3)], axis=1)
     dev = np.linalg.norm(e - e.mean(axis=1, keepdims=True), axis=1) / e.mean(axis=1)
-    return int(np.argmin(dev))
+    # near-ties (subdivided meshes have many equal faces) go to the lowest index, so a rigid
+    # motion of the input, which perturbs dev by rounding only, picks the same face
+    return int(np.argmin(np.round(dev, 9)))
 
 
 def _delta_boundary(V: np.ndarray, face: np.ndarray) -> np.ndarray:
@@ -68,8 +70,9 @@ def cem_iterations(Vn, F, pattern, solver, L_data, *, max_iterations, tolerance,
     X = solver.solve(L_data, fixed, np.column_stack([h.real, h.imag]), what="CEM initial map (4.7)")
     h = X[:, 0] + 1j * X[:, 1]
     g = inverse_stereographic(h)
-    if image_area(g, F) < COLLAPSE_FRACTION * 4 * np.pi:
-        raise NumericalError(f"CEM initial map (4.7) collapsed: its image covers {image_area(g, F):.3g} "
+    area_g = image_area(g, F)
+    if area_g < COLLAPSE_FRACTION * 4 * np.pi:
+        raise NumericalError(f"CEM initial map (4.7) collapsed: its image covers {area_g:.3g} "
                              f"of the sphere's 4 pi (the mesh is numerically degenerate)")
     Eg = dirichlet_energy(pattern, L_data, g)
     history.append(Eg)
@@ -88,14 +91,15 @@ def cem_iterations(Vn, F, pattern, solver, L_data, *, max_iterations, tolerance,
         hn = X[:, 0] + 1j * X[:, 1]
         f = inverse_stereographic(hn)
         Ef = dirichlet_energy(pattern, L_data, f)
-        if image_area(f, F) < STEP_COLLAPSE_FRACTION * image_area(g, F):
+        area_f = image_area(f, F)
+        if area_f < STEP_COLLAPSE_FRACTION * area_g:
             log.debug("CEM: step collapses the image; step undone")
             break
         if not np.isfinite(Ef) or Ef > Eg:
             log.debug("CEM: energy rose (%.6g -> %.6g); step undone", Eg, Ef)
             break
         history.append(Ef)
-        h, g = hn, f
+        h, g, area_g = hn, f, area_f
         delta, Eg = Eg - Ef, Ef
         if delta <= tolerance:
             break
