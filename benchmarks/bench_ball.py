@@ -47,7 +47,7 @@ print(json.dumps({"tets": int(len(T)), "vertices": int(len(V)), "map_s": t_map,
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cube", type=int, action="append", default=[], help="add cube grids of N^3 cells")
-    ap.add_argument("--methods", default="paper,fast,refined")
+    ap.add_argument("--methods", default="paper,fast,refined,newton")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
     cases = [str(TET / "spot_tet.mesh"), str(TET / "octopus_low_tet.mesh"), "cube:12", "deformed:12"]

@@ -92,9 +92,10 @@ def generate_tetrahedral_mesh(ctx, *,
 # --------------------------------------------------------------------------------------------------
 @register(preconditions=(TET_MESH_ATTACHED,))
 def generate_ball_volume_preserving_parametrization(
-        ctx, *, method: Literal["refined", "fast", "paper"] = "refined",
+        ctx, *, method: Literal["refined", "fast", "newton", "paper"] = "refined",
         max_iterations: Annotated[int, Range(0, 1000)] = 0,
         gn_iterations: Annotated[int, Range(0, 1000)] = 30,
+        lbfgs_iterations: Annotated[int, Range(0, 10000)] = 0,
         tolerance: Annotated[float, Positive] = 1e-6,
         boundary_method: Literal["refined", "paper"] = "refined",
         solver: Solver = "auto", backend: Backend = "auto") -> dict:
@@ -106,15 +107,19 @@ def generate_ball_volume_preserving_parametrization(
 
     Parameters
     ----------
-    method : {'refined', 'fast', 'paper'}, default 'refined'
-        ``'paper'``: Alg. 4.4 as published (10 iterations); ``'refined'``: line-searched iterations,
-        then a Gauss-Newton refinement and the untangling of inverted tets; ``'fast'``: 10
-        line-searched iterations and the untangling (the paper's distortion, no inverted tet).
+    method : {'refined', 'fast', 'newton', 'paper'}, default 'refined'
+        ``'paper'``: Alg. 4.4 as published (10 iterations); ``'refined'``: the harmonic map untangled,
+        then a Laplacian-preconditioned L-BFGS on the log volume ratios with the boundary gliding on the
+        sphere (no inverted tet, no folded boundary face); ``'fast'``: the same with fewer iterations;
+        ``'newton'``: line-searched iterations, then a Gauss-Newton refinement (lowest distortion,
+        several times slower).
     max_iterations : int, default 0
-        Cap on the iterations of (4.20); 0 means the method's own (10 for ``'paper'`` and ``'fast'``, 3 for
-        ``'refined'``).
+        Cap on the iterations of (4.20); 0 means the method's own (10 for ``'paper'``, 3 for ``'newton'``,
+        none for ``'refined'`` and ``'fast'`` unless the harmonic map inverts tets).
     gn_iterations : int, default 30
-        Cap on the Gauss-Newton steps of ``'refined'``.
+        Cap on the Gauss-Newton steps of ``'newton'``.
+    lbfgs_iterations : int, default 0
+        Cap on the L-BFGS iterations of ``'refined'`` and ``'fast'``; 0 means the method's own (by size).
     tolerance : float, default 1e-06
         ``epsilon`` of Alg. 4.4 on the decrease of the scaled stretch energy.
     boundary_method : {'refined', 'paper'}, default 'refined'
@@ -145,6 +150,7 @@ def generate_ball_volume_preserving_parametrization(
     res = ball_volume_preserving_map(rec.V, rec.T, method=method,
                                      max_iterations=None if max_iterations == 0 else max_iterations,
                                      tolerance=tolerance, boundary_method=boundary_method, gn_iterations=gn_iterations,
+                                     lbfgs_iterations=None if lbfgs_iterations == 0 else lbfgs_iterations,
                                      solver=solver, backend=backend, validate=True, name=ctx.label,
                                      return_result=True)
     inverted = int(res.metrics.get("inverted_tets", 0))

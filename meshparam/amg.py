@@ -67,6 +67,30 @@ class AMGDirichletSolver:
         self._fixed = None
         self._hierarchy = None
 
+    def preconditioner(self, data: np.ndarray):
+        """One AMG V-cycle ``b -> ~A^-1 b`` for the SPD matrix with values ``data`` on all rows.
+
+        The counterpart of :meth:`meshparam.solvers.DirichletSolver.preconditioner` (a metric for the
+        preconditioned L-BFGS, where an approximate inverse serves). Returns a callable on (n,) or
+        (n, k) arrays.
+        """
+        import pyamg
+
+        A = self.pattern.matrix(np.asarray(data, dtype=np.float64)).tocsr()
+        try:
+            M = pyamg.smoothed_aggregation_solver(A, symmetry="symmetric", max_coarse=500).aspreconditioner(cycle="V")
+        except (ValueError, ArithmeticError, RuntimeError) as exc:
+            raise NumericalError(f"preconditioner: AMG setup failed ({exc})") from exc
+        self.factorizations += 1
+
+        def apply(b):
+            b = np.asarray(b, dtype=np.float64)
+            if b.ndim == 1:
+                return M @ b
+            return np.column_stack([M @ b[:, c] for c in range(b.shape[1])])
+
+        return apply
+
     def _structure(self, fixed: np.ndarray) -> None:
         P = self.pattern
         free = ~fixed

@@ -68,7 +68,7 @@ __all__ = ["main"]
 PROG = "meshparam"
 METHODS = ("conformal", "equiareal")
 ALGORITHMS = ("refined", "paper")
-BALL_METHODS = ("refined", "fast", "paper")
+BALL_METHODS = ("refined", "fast", "newton", "paper")
 SOLVERS = ("auto", "cholmod", "scipy")
 DEFAULT_DEMO_DIR = "meshparam-demo"
 
@@ -193,10 +193,11 @@ def build_parser() -> argparse.ArgumentParser:
     ball.add_argument("input", metavar="IN", help=f"input tet mesh ({tet_formats}) or closed surface ({formats})")
     ball.add_argument("output", metavar="OUT", help=f"output tet mesh ({tet_formats}); must not be IN")
     ball.add_argument("--method", choices=BALL_METHODS, default="refined",
-                      help="refined (default; Gauss-Newton with the boundary gliding on the sphere, no "
-                           "inverted tet, no folded boundary face), fast (Alg. 4.4's iterations, line-searched, "
-                           "then the untangling: the paper's distortion and speed, no inverted tet) or paper "
-                           "(Alg. 4.4 as published)")
+                      help="refined (default; the harmonic map untangled, then a Laplacian-preconditioned "
+                           "L-BFGS on the log volume ratios with the boundary gliding on the sphere: no inverted "
+                           "tet, no folded boundary face), fast (the same, fewer iterations), newton (Gauss-Newton "
+                           "steps instead: the lowest distortion, several times slower) or paper (Alg. 4.4 as "
+                           "published)")
     _add_solver_options(ball)
     ball.add_argument("--report", metavar="R.json",
                       help="write a JSON report (sizes, seconds per stage, iterations, volume distortion, "

@@ -19,6 +19,7 @@ import numpy as np
 import scipy.sparse.linalg as spla
 
 from .errors import BackendUnavailableError, NumericalError
+from .threads import parallel_blas
 
 log = logging.getLogger(__name__)
 
@@ -170,7 +171,8 @@ class DirichletSolver:
             idx = np.flatnonzero(free)
             A_II = A_full[idx][:, idx].tocsc()
             factor = cholmod_analyze(A_II, self.ordering)
-            factor.cholesky_inplace(A_II)
+            with parallel_blas():
+                factor.cholesky_inplace(A_II)
             return factor, idx
         d = np.array(data, dtype=float, copy=True)
         d[fixed[P.row] | fixed[P.col]] = 0.0
@@ -179,8 +181,33 @@ class DirichletSolver:
         if self._symbolic is None:
             self._symbolic = cholmod_analyze(A, self.ordering)
         factor = self._symbolic.copy()
-        factor.cholesky_inplace(A)
+        with parallel_blas():
+            factor.cholesky_inplace(A)
         return factor, None
+
+    def preconditioner(self, data: np.ndarray):
+        """A solver ``b -> A^-1 b`` of the SPD matrix with values ``data`` on all rows of the pattern.
+
+        Shares the symbolic analysis of the Dirichlet solves (same pattern); used as the metric of the
+        preconditioned L-BFGS of :mod:`meshparam.maps.volume_lbfgs`. Returns a callable on (n,) or
+        (n, k) arrays.
+        """
+        A = self.pattern.matrix(np.asarray(data, dtype=float))
+        self.factorizations += 1
+        if self.backend == "cholmod":
+            from sksparse.cholmod import CholmodError
+
+            try:
+                if self._symbolic is None:
+                    self._symbolic = cholmod_analyze(A, self.ordering)
+                factor = self._symbolic.copy()
+                with parallel_blas():
+                    factor.cholesky_inplace(A)
+            except CholmodError as exc:
+                raise NumericalError(f"preconditioner: matrix not positive definite ({exc})") from exc
+            return factor
+        lu = spla.splu(A.tocsc())
+        return lu.solve
 
 
 #: A Dirichlet block with fewer free rows than this fraction is sliced and analysed on its own.

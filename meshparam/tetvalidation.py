@@ -192,11 +192,14 @@ def _group_faces(F, n):
     """(sorted-row order, group id per face, face count per group) of the triangles ``F`` (m, 3)."""
     S = np.sort(F, axis=1)
     if n < 2_000_000:  # n**3 fits into int64: one key, one sort
-        order = np.argsort((S[:, 0] * n + S[:, 1]) * n + S[:, 2], kind="stable")
+        key = (S[:, 0] * n + S[:, 1]) * n + S[:, 2]
+        order = np.argsort(key, kind="stable")
+        ks = key[order]
+        new = np.r_[True, ks[1:] != ks[:-1]] if len(S) else np.zeros(0, bool)
     else:
         order = np.lexsort((S[:, 2], S[:, 1], S[:, 0]))
-    Ss = S[order]
-    new = np.r_[True, np.any(Ss[1:] != Ss[:-1], axis=1)] if len(S) else np.zeros(0, bool)
+        Ss = S[order]
+        new = np.r_[True, np.any(Ss[1:] != Ss[:-1], axis=1)] if len(S) else np.zeros(0, bool)
     gid_sorted = np.cumsum(new) - 1
     group = np.empty(len(S), dtype=np.int64)
     group[order] = gid_sorted
@@ -277,7 +280,8 @@ def _inspect(V, T, fix_orientation):
                         f"no tet (first: vertex {free[0]})"))
 
     tet_id = np.flatnonzero(distinct)
-    Fall = T_or[tet_id][:, TET_FACES].reshape(-1, 3)
+    Tt = T_or[tet_id] if tet_id.size < k else T_or
+    Fall = np.stack([Tt[:, list(face)] for face in TET_FACES], axis=1).reshape(-1, 3)
     order, group, counts = _group_faces(Fall, n)
     defects += _duplicates(T[tet_id], tet_id, what="tet", defect="duplicate_tets")
     over = np.flatnonzero(counts > 2)
@@ -308,11 +312,15 @@ def _sorted(defects):
 def _degenerate_mask(V, T, vol, ok):
     zero = np.zeros(len(T), dtype=bool)
     if ok.any():
-        P = V[T[ok]]
-        longest = np.max([np.linalg.norm(P[:, a] - P[:, b], axis=1)
-                          for a in range(4) for b in range(a + 1, 4)], axis=0)
+        To = T[ok] if not ok.all() else T
+        X, Y, Z = V[:, 0], V[:, 1], V[:, 2]
+        longest2 = np.zeros(len(To))
+        for a in range(4):
+            for b in range(a + 1, 4):
+                i, j = To[:, a], To[:, b]
+                np.maximum(longest2, (X[j] - X[i]) ** 2 + (Y[j] - Y[i]) ** 2 + (Z[j] - Z[i]) ** 2, out=longest2)
         a = np.abs(vol[ok])
-        zero[ok] = (a <= DEGENERATE_VOLUME_RTOL * a.mean()) | (6.0 * a <= DEGENERATE_VOLUME_RTOL * longest ** 3)
+        zero[ok] = (a <= DEGENERATE_VOLUME_RTOL * a.mean()) | (6.0 * a <= DEGENERATE_VOLUME_RTOL * longest2 ** 1.5)
     return zero
 
 

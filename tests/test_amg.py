@@ -61,14 +61,17 @@ def test_ball_map_with_amg_agrees_with_cholesky():
                                                                    rel=1e-3)
 
 
-def test_large_solids_skip_the_gauss_newton_stage(monkeypatch):
-    # the large path, exercised on a small solid by lowering the threshold
+def test_large_solids_use_amg_and_skip_the_gauss_newton_stage(monkeypatch):
+    # the large path, exercised on a small solid by lowering the threshold: line-searched iterations of
+    # (4.20) with AMG-preconditioned CG and the untangling, for every method but the paper's
     monkeypatch.setattr(ball, "LARGE_VERTICES", 100)
     V, T = ball_grid(6)
     E = V * np.array([1.0, 1.4, 1.8]) + 0.1 * np.sin(2 * V)
     paper = ball.ball_volume_preserving_map(E, T, method="paper", return_result=True).metrics
-    res = ball.ball_volume_preserving_map(E, T, return_result=True)
-    assert res.info["gauss_newton"] == "skipped (large)" and res.info["gauss_newton_iterations"] == 0
-    assert res.info["volume_solver"] == "AMGDirichletSolver"
-    assert inverted_tets(res.U, T) == 0
-    assert res.metrics["total_volume_distortion"] <= paper["total_volume_distortion"] * 1.05
+    for method in ("refined", "newton"):
+        res = ball.ball_volume_preserving_map(E, T, method=method, return_result=True)
+        assert res.info["volume_solver"] == "AMGDirichletSolver"
+        assert res.info["gauss_newton"] == "skipped (large)" and res.info["gauss_newton_iterations"] == 0
+        assert res.info["lbfgs"] is None
+        assert inverted_tets(res.U, T) == 0
+        assert res.metrics["total_volume_distortion"] <= paper["total_volume_distortion"] * 1.05

@@ -23,15 +23,21 @@ def test_sphere_maps_agree_across_backends(fn):
 
 
 @needs_opencl
-@pytest.mark.parametrize("method", ["paper", "refined"])
+@pytest.mark.parametrize("method", ["paper", "newton", "refined"])
 def test_ball_map_agrees_across_backends(method):
     V, T = shared_tet("spot_tet.mesh")
     a = ball_volume_preserving_map(V, T, method=method, backend="numpy", return_result=True)
     b = ball_volume_preserving_map(V, T, method=method, backend="opencl", return_result=True)
     assert b.info["backend"]["backend"] == "opencl"
-    # the tet gather sums in a different order (agrees to 1e-16 of the largest entry); the refined
-    # map's ten nonlinear steps amplify that to about 1e-9
-    assert np.abs(a.U - b.U).max() < (1e-9 if method == "paper" else 1e-8)
+    if method == "refined":
+        # the untangling and the L-BFGS (hundreds of line-searched steps each) turn the backends'
+        # rounding differences into different paths to maps of the same quality
+        Da, Db = (r.metrics["total_volume_distortion"] for r in (a, b))
+        assert abs(Da - Db) < 0.05 * Da and b.metrics["inverted_tets"] == 0
+    else:
+        # the tet gather sums in a different order (agrees to 1e-16 of the largest entry); the Newton
+        # steps amplify that to about 1e-9
+        assert np.abs(a.U - b.U).max() < (1e-9 if method == "paper" else 1e-7)
 
 
 def test_auto_picks_numpy_for_small_work(monkeypatch):

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from meshparam.errors import MeshValidationError
-from meshparam.maps.ball import ball_volume_preserving_map, normalize_solid
+from meshparam.maps.ball import ball_volume_preserving_map, lbfgs_iteration_cap, normalize_solid
 from meshparam.maps.untangle import polish_ball_map, untangle_ball_map
 from meshparam.maps.volume_newton import refine_volume
 from meshparam.bijectivity import folded_faces
@@ -96,16 +96,22 @@ def _boundary_setup(V, T):
     return Fb, boundary, vol * (4 * np.pi / 3 / vol.sum()), area * (4 * np.pi / 3 / area.sum())
 
 
-def test_fast_has_the_papers_distortion_without_its_inverted_tets():
+def test_fast_and_newton_beat_the_paper_without_its_inverted_tets():
     V, T = shared_tet("spot_tet.mesh")
     paper = ball_volume_preserving_map(V, T, method="paper", return_result=True)
-    fast = ball_volume_preserving_map(V, T, method="fast", return_result=True)
     assert paper.metrics["inverted_tets"] > 0
-    _contract(V, T, fast.U)
-    assert fast.metrics["boundary_folded_faces"] == 0
-    assert fast.info["gauss_newton"] == "skipped (fast)" and fast.info["gauss_newton_iterations"] == 0
-    assert fast.info["untangling"]["inverted_before"] > 0
-    assert fast.metrics["total_volume_distortion"] <= 1.05 * paper.metrics["total_volume_distortion"]
+    D = {"paper": paper.metrics["total_volume_distortion"]}
+    for method in ("fast", "newton"):
+        res = ball_volume_preserving_map(V, T, method=method, return_result=True)
+        _contract(V, T, res.U)
+        assert res.metrics["boundary_folded_faces"] == 0
+        D[method] = res.metrics["total_volume_distortion"]
+        if method == "fast":
+            assert res.info["gauss_newton"] == "not used (fast)" and res.info["gauss_newton_iterations"] == 0
+            assert res.info["lbfgs"]["iterations"] == lbfgs_iteration_cap("fast", len(T)) == 100
+        else:
+            assert res.info["lbfgs"] is None and res.info["gauss_newton_iterations"] > 0
+    assert D["fast"] < 0.5 * D["paper"] and D["newton"] < 0.5 * D["paper"]
 
 
 def test_boundary_tangles_are_untangled_on_the_sphere():

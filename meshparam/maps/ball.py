@@ -18,6 +18,7 @@ from .common import check_ball_image, check_finite, pick_backend
 from .equiareal import spherical_area_preserving_map
 from .result import MapResult
 from .untangle import polish_ball_map, untangle_ball_map
+from .volume_lbfgs import SHIFT as METRIC_SHIFT, refine_ball_lbfgs
 from .volume_newton import refine_volume
 
 log = logging.getLogger(__name__)
@@ -35,11 +36,32 @@ GN_REL_TOLERANCE = 0.1
 
 #: Above this many vertices the 3n x 3n Gauss-Newton factorization outgrows the memory target
 #: (measured: 0.8 GB at 19.7K vertices, 1.45 GB and 33 s at 32.8K, growing like n^(4/3) in memory):
-#: the refined method then runs :data:`LARGE_ITERATIONS` line-searched iterations of (4.20) and the
+#: every method but the paper's then runs :data:`LARGE_ITERATIONS` line-searched iterations of (4.20) and the
 #: untangling only, and ``solver="auto"`` solves them with AMG-preconditioned CG (:mod:`meshparam.amg`,
 #: pyamg) instead of a Cholesky factor that would need 2.6 GB at 1M tets.
 LARGE_VERTICES = 40_000
 LARGE_ITERATIONS = 10
+
+#: L-BFGS iterations of the refined and the fast method. Measured on the 105K-tet deformed cube from
+#: the harmonic map (D = 0.171): 15 iterations D = 0.0166, 30 0.0089-0.0093, 40 0.0070-0.0071 (about
+#: 40 ms an iteration on 2 cores); Alg. 4.4 reaches 0.0194.
+LBFGS_ITERATIONS = (40, 400, 4.2e6)
+FAST_ITERATIONS = (15, 100, 1.0e6)
+#: Gauss-Newton steps of the boundary's equiareal map under the L-BFGS methods, which let the boundary
+#: glide afterwards anyway.
+BOUNDARY_GN_ITERATIONS = 3
+POLISH_BEFORE_LBFGS = False
+
+
+def lbfgs_iteration_cap(method: str, n_tets: int) -> int:
+    """L-BFGS iterations of ``"refined"`` or ``"fast"`` for a solid of ``n_tets`` tets.
+
+    ``(least, most, work)`` of :data:`LBFGS_ITERATIONS` / :data:`FAST_ITERATIONS`: ``work / n_tets``
+    iterations clipped to ``[least, most]``, i.e. about the same time on every solid up to 100K tets
+    and more iterations where they are cheap (the 10K-tet cube: D = 0.0203 after 40, 0.0063 after 200).
+    """
+    least, most, work = LBFGS_ITERATIONS if method == "refined" else FAST_ITERATIONS
+    return int(min(most, max(least, work / max(n_tets, 1))))
 
 
 def normalize_solid(V: np.ndarray, T: np.ndarray):
@@ -68,9 +90,10 @@ def _regularized(data_pattern: TetLaplacianPattern, data: np.ndarray, graph: np.
     return data + GRAPH_REGULARIZATION * scale / max(np.abs(graph[data_pattern.diag_pos]).mean(), 1e-300) * graph
 
 
-def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined", "fast"] = "refined",
+def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newton", "paper"] = "refined",
                                max_iterations: int | None = None, tolerance: float = 1e-6,
                                boundary_method: Literal["refined", "paper"] = "refined", gn_iterations: int = 30,
+                               lbfgs_iterations: int | None = None,
                                solver: SolverName = "auto", backend: str = "auto", validate: bool = True,
                                name: str = "mesh", return_result: bool = False):
     """Volume-preserving map of a tet mesh with one genus-0 boundary onto the unit ball (VSEM, Alg. 4.4).
@@ -80,20 +103,25 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined", "fas
     V : (n, 3) float array
     T : (k, 4) int array
         Tetrahedra of a connected solid whose boundary is one closed genus-0 manifold surface.
-    method : {"refined", "fast", "paper"}
+    method : {"refined", "fast", "newton", "paper"}
         ``"paper"``: Alg. 4.4 as published: harmonic extension of the boundary map, then the
         iteration (4.20) until the stretch energy decreases by less than ``tolerance`` (at most 10
-        iterations). ``"refined"`` (default): three line-searched iterations of (4.20) (a step
-        that raises the energy is shortened, not taken), then the Gauss-Newton refinement of
-        :mod:`meshparam.maps.volume_newton`: boundary vertices glide on the sphere, inverted tets
-        are untangled, and no step inverts a tet or folds a boundary face. ``"fast"``: the paper's
-        iterations, line-searched, then the untangling of :mod:`meshparam.maps.untangle`: the
-        paper's distortion at the paper's cost, with no inverted tet (what ``"refined"`` does
-        above :data:`LARGE_VERTICES` vertices).
+        iterations). ``"refined"`` (default): the harmonic map, its inverted tets untangled
+        (:mod:`meshparam.maps.untangle`), then the preconditioned L-BFGS of
+        :mod:`meshparam.maps.volume_lbfgs` on a barrier energy of the log volume ratios, the boundary
+        gliding on the sphere; no step inverts a tet or folds a boundary face. ``"fast"``: the same
+        with fewer iterations. ``"newton"``: three line-searched iterations of (4.20), then the
+        Gauss-Newton refinement of :mod:`meshparam.maps.volume_newton` (the lowest distortion, at
+        several times the cost; above :data:`LARGE_VERTICES` vertices it runs ten line-searched
+        iterations of (4.20) and the untangling instead).
     max_iterations : int, optional
-        Cap on the iterations of (4.20) (default 10 for ``"paper"``, 3 for ``"refined"``).
+        Cap on the iterations of (4.20) (default 10 for ``"paper"``, 3 for ``"newton"``, none for
+        ``"refined"`` and ``"fast"``).
     gn_iterations : int
-        Cap on the Gauss-Newton steps of ``"refined"``.
+        Cap on the Gauss-Newton steps of ``"newton"``.
+    lbfgs_iterations : int, optional
+        Cap on the L-BFGS iterations of ``"refined"`` (default :data:`LBFGS_ITERATIONS`) and ``"fast"``
+        (:data:`FAST_ITERATIONS`).
     tolerance : float
         ``epsilon`` of Alg. 4.4 on the decrease of the scaled stretch energy (see
         :func:`scaled_stretch_energy`; the solid is scaled to volume 4 pi / 3 first).
@@ -120,8 +148,11 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined", "fas
     """
     from ..tetvalidation import boundary_faces, validate_tet_mesh
 
-    if method not in ("paper", "refined", "fast"):
-        raise ValueError(f"method must be 'paper', 'refined' or 'fast', got {method!r}")
+    if method not in ("paper", "refined", "fast", "newton"):
+        raise ValueError(f"method must be 'refined', 'fast', 'newton' or 'paper', got {method!r}")
+    # above LARGE_VERTICES the L-BFGS metric would be an AMG V-cycle, too weak a preconditioner (1M tets:
+    # D = 0.033 after 40 iterations, 39 s, against 0.0070 in 26 s for the line-searched iterations)
+    lbfgs = method in ("refined", "fast") and np.asarray(V).shape[0] <= LARGE_VERTICES
     t0 = time.perf_counter()
     V = np.asarray(V, dtype=np.float64)
     T = np.asarray(T)
@@ -145,7 +176,12 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined", "fas
     Fb_local = Fb_local.reshape(-1, 3)
     if bverts.size == n:
         raise MeshValidationError(name, "no_interior_vertices", "every vertex is on the boundary")
-    sphere = spherical_area_preserving_map(Vn[bverts], Fb_local, method=boundary_method,
+    # the L-BFGS lets the boundary glide afterwards: a rougher boundary map serves where most vertices are
+    # interior, not where the boundary map sets nearly every tet (octopus_low_tet: 3 steps leave 103
+    # inverted tets whose untangling takes 16 s)
+    boundary_kw = {"max_iterations": BOUNDARY_GN_ITERATIONS} if (
+        method in ("refined", "fast") and boundary_method == "refined" and bverts.size < 0.5 * n) else {}
+    sphere = spherical_area_preserving_map(Vn[bverts], Fb_local, method=boundary_method, **boundary_kw,
                                            solver="auto" if solver == "amg" else solver,
                                            backend=backend, validate=False, name=f"{name} (boundary)",
                                            return_result=True)
@@ -159,7 +195,7 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined", "fas
     t = time.perf_counter()
     large = n > LARGE_VERTICES
     cap = max_iterations if max_iterations is not None else (
-        10 if method == "paper" else LARGE_ITERATIONS if (large or method == "fast") else 3)
+        10 if method == "paper" else 0 if lbfgs else LARGE_ITERATIONS if large else 3)
     be = pick_backend(backend, T_work.shape[0] * (1 + cap))
     pattern = TetLaplacianPattern(T_work, n)
     graph = pattern.assemble_data(np.ones((T_work.shape[0], 6)))
@@ -167,13 +203,18 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined", "fas
         dsolver = AMGDirichletSolver(pattern)
     else:
         dsolver = DirichletSolver(pattern, solver=solver, ordering="metis" if n > 20_000 else "amd")
-    g = dsolver.solve(_regularized(pattern, be.tet_laplacian_data(pattern, Vn, T_work), graph), fixed, X,
-                      what="VSEM harmonic map (Alg. 4.4, step 4)")
+    laplacian = _regularized(pattern, be.tet_laplacian_data(pattern, Vn, T_work), graph)
+    g = dsolver.solve(laplacian, fixed, X, what="VSEM harmonic map (Alg. 4.4, step 4)")
     check_finite(g, "VSEM")
     timings["harmonic"] = time.perf_counter() - t
 
     # the iteration (4.20)
     t = time.perf_counter()
+    if lbfgs and max_iterations is None and inverted_tet_mask(g, T_work).any():
+        # the L-BFGS needs a bijective start: the iterations (4.20) first remove most inversions, which
+        # makes the untangling local (octopus_low_tet: 103 inverted tets in the harmonic map, untangled
+        # in 16.5 s; after ten iterations in 0.2 s)
+        cap = LARGE_ITERATIONS
     Eg = scaled_stretch_energy(vs, T_work, g)
     history = [Eg]
     for _ in range(cap):
@@ -199,11 +240,15 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined", "fas
     timings["vsem"] = time.perf_counter() - t
     n_gn = 0
     untangled = None
+    lbfgs_info = None
     gn_solver = "auto" if solver == "amg" else solver
-    skip_gn = large or method == "fast"
+    skip_gn = large or lbfgs
     if method != "paper":
+        share = face_areas(Vn, Fb)
+        vol_share = vs * (4.0 * np.pi / 3.0 / vs.sum())
+        face_share = share * (4.0 * np.pi / 3.0 / share.sum())
         t = time.perf_counter()
-        if large and method == "refined":
+        if large:
             log.info("%s: %d vertices: Gauss-Newton refinement skipped (above %d)", name, n, LARGE_VERTICES)
         if not skip_gn:
             g, n_gn = refine_volume(g, T_work, vs, pattern, fixed, boundary_faces=Fb, max_iterations=gn_iterations,
@@ -212,13 +257,13 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined", "fas
         timings["gauss_newton"] = time.perf_counter() - t
         if inverted_tet_mask(g, T_work).any() or folded_faces(g, Fb).size:
             t = time.perf_counter()
-            share = face_areas(Vn, Fb)
-            vol_share = vs * (4.0 * np.pi / 3.0 / vs.sum())
-            face_share = share * (4.0 * np.pi / 3.0 / share.sum())
             g, untangled = untangle_ball_map(g, T_work, fixed, Fb, vol_share, face_share)
-            if untangled["free_vertices"] > 0.1 * n and not large:
+            wide = untangled["free_vertices"] > 0.1 * n and not large
+            if wide and (not lbfgs or n - bverts.size < 0.05 * n):
                 # a tangle this wide (limbs with no interior vertex) leaves near-flat tets everywhere,
-                # which stall the damped Gauss-Newton steps: a barrier descent first
+                # which stall the damped Gauss-Newton steps: a barrier descent first. The L-BFGS needs it
+                # only where nearly every vertex is on the boundary (octopus_low_tet, 8 of 452 inside:
+                # D = 0.38 with it, 0.77 without; spot_tet, 28 % inside: 0.0100 with it, 0.0096 without)
                 g, untangled["polish"] = polish_ball_map(g, T_work, fixed, Fb, vol_share, face_share,
                                                          iterations=int(min(3000, max(200, 3e6 / len(T_work)))))
             timings["untangle"] = time.perf_counter() - t
@@ -229,6 +274,15 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined", "fas
                                         rel_tolerance=GN_REL_TOLERANCE, history=history)
                 n_gn += more
                 timings["gauss_newton"] += time.perf_counter() - t
+        if lbfgs:
+            t = time.perf_counter()
+            metric = laplacian.copy()
+            metric[pattern.diag_pos] *= 1.0 + METRIC_SHIFT
+            precond = dsolver.preconditioner(metric)
+            its = lbfgs_iterations if lbfgs_iterations is not None else lbfgs_iteration_cap(method, len(T_work))
+            g, lbfgs_info = refine_ball_lbfgs(g, T_work, fixed, Fb, vol_share, face_share, precond, iterations=its)
+            history.append(scaled_stretch_energy(vs, T_work, g))
+            timings["lbfgs"] = time.perf_counter() - t
         left = int(inverted_tet_mask(g, T_work).sum())
         if left:
             log.warning("%s: %d inverted tets remain after the refinement", name, left)
@@ -245,6 +299,7 @@ def ball_volume_preserving_map(V, T, *, method: Literal["paper", "refined", "fas
                     info={"boundary": sphere.report(), "n_boundary_vertices": int(bverts.size),
                           "gauss_newton_iterations": n_gn, "backend": be.describe(), "untangling": untangled,
                           "factorizations": dsolver.factorizations, "volume_solver": type(dsolver).__name__,
-                          "gauss_newton": ("skipped (large)" if (large and method == "refined") else
-                                           "skipped (fast)" if method == "fast" else None)})
+                          "lbfgs": lbfgs_info,
+                          "gauss_newton": ("skipped (large)" if large else
+                                           f"not used ({method})" if method in ("refined", "fast") else None)})
     return res

@@ -1,0 +1,308 @@
+"""Preconditioned L-BFGS on a barrier volume energy: the default refinement of the ball map.
+
+The fixed-point iteration (4.20) of Alg. 4.4 stalls at a biased point (D = 0.0194 after its 10
+iterations on a 105K-tet deformed cube), and the Gauss-Newton refinement of :mod:`.volume_newton`
+factors a 3n x 3n matrix every step (1.2-1.5 s each at 105K tets). Here the map minimises
+
+    E(f) = sum_tau w_tau log(rho_tau)^2 + lambda sum_t c_t log(gamma_t)^2,
+
+with ``rho_tau`` the normalised volume ratio of a tet (DESIGN.md section 4, ``w_tau`` its source volume
+share) and ``gamma_t`` the normalised ratio of a boundary face's cone volume ``det(f(t)) / 6`` to its
+area share ``c_t``: a barrier for both, infinite at a flat tet or a flat boundary face, so a step
+that would invert a tet or fold a boundary face is refused by the line search and a bijective start
+stays bijective. Boundary vertices glide on the sphere (parametrised radially, ``x = p / |p|``).
+
+The metric of the L-BFGS is the source's volumetric Laplacian ``L`` (4.12)-(4.14) with its diagonal
+raised by :data:`SHIFT`, over all vertices, factored once on the symbolic analysis of the harmonic
+solve (or one AMG hierarchy for large solids): in that metric the iterations see the mesh as
+smooth, and 40 of them take the 105K-tet cube from the harmonic map's D = 0.171 to 0.0071 in 1.6 s
+on 2 cores (unpreconditioned L-BFGS needs thousands). The two-loop recursion applies the metric
+once per iteration: the preconditioned differences ``K^-1 y`` are kept with the pairs.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+from ..threads import serial_blas
+
+log = logging.getLogger(__name__)
+
+#: Relative raise of the Laplacian's diagonal in the metric (it makes the all-vertex Laplacian
+#: definite). Measured on the 105K-tet cube after 40 iterations: 0.01 gives D = 0.0074, 0.1 gives 0.0125.
+SHIFT = 0.01
+#: Weight ``lambda`` of the boundary faces' term.
+FACE_WEIGHT = 0.01
+#: Sufficient-decrease constant of the backtracking line search.
+ARMIJO = 1e-4
+
+
+def _columns(X: np.ndarray, ET: np.ndarray):
+    """Coordinates of the corners of elements as lists of (m,) arrays: ``[[x0, y0, z0], [x1, ...], ...]``."""
+    return [[X[ET[k], a] for a in range(3)] for k in range(ET.shape[0])]
+
+
+def _cross(a, b):
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _tet_terms(X: np.ndarray, TT: np.ndarray):
+    """Signed volumes of the tets ``TT`` (4, k) and 6 x the volume gradients at their corners 1-3."""
+    p = _columns(X, TT)
+    d1 = [p[1][a] - p[0][a] for a in range(3)]
+    d2 = [p[2][a] - p[0][a] for a in range(3)]
+    d3 = [p[3][a] - p[0][a] for a in range(3)]
+    g1, g2, g3 = _cross(d2, d3), _cross(d3, d1), _cross(d1, d2)
+    return _dot(d1, g1) / 6.0, (g1, g2, g3)
+
+
+def _tet_gradient(n: int, rows: np.ndarray, grads, dv: np.ndarray) -> np.ndarray:
+    """``sum_tau dv_tau * 6 dvol_tau/dx`` gathered onto ``n`` vertices (``rows`` = TT.ravel())."""
+    g1, g2, g3 = grads
+    G = np.empty((n, 3))
+    for a in range(3):
+        w = np.concatenate([-(g1[a] + g2[a] + g3[a]) * dv, g1[a] * dv, g2[a] * dv, g3[a] * dv])
+        G[:, a] = np.bincount(rows, weights=w, minlength=n)
+    return G
+
+
+#: Tets per chunk of the threaded energy evaluation (chunks run on a thread pool: NumPy releases the
+#: GIL in its loops; measured on 2 cores at 105K tets: 20 ms serial, 8 ms in two chunks).
+CHUNK_TETS = 25_000
+
+
+class BarrierVolumeEnergy:
+    """The energy ``E`` of the module docstring and its gradient, as a function of flat positions.
+
+    Parameters
+    ----------
+    T : (k, 4) int array
+        Positively oriented tets.
+    faces : (m, 3) int array
+        Outward boundary triangles.
+    boundary : (n,) bool array
+        Vertices on the sphere (parametrised radially).
+    vol_share : (k,) float array
+        Source tet volumes (any common scale).
+    face_share : (m,) float array
+        Source boundary face areas (any common scale).
+    face_weight : float
+        ``lambda``.
+    executor : concurrent.futures.Executor, optional
+        Runs the chunks of :data:`CHUNK_TETS` tets in parallel; serial without one.
+
+    Notes
+    -----
+    With ``v`` the tet volumes, ``V = sum v``, ``l = log(v / V / w)``: ``dE/dv = 2 w l / v - sum(2 w l) / V``
+    (the total changes with the gliding boundary), and likewise for the cone volumes.
+    """
+
+    def __init__(self, T, faces, boundary, vol_share, face_share, *, face_weight: float = FACE_WEIGHT,
+                 executor=None):
+        TT = np.ascontiguousarray(np.asarray(T, dtype=np.int64).T)
+        k = TT.shape[1]
+        n_chunks = max(1, int(round(k / CHUNK_TETS))) if executor is not None else 1
+        bounds = np.linspace(0, k, n_chunks + 1).astype(np.int64)
+        self._chunks = [(np.ascontiguousarray(TT[:, a:b]), slice(a, b)) for a, b in zip(bounds[:-1], bounds[1:])]
+        self._rows = [c.ravel() for c, _ in self._chunks]
+        self.FT = np.ascontiguousarray(np.asarray(faces, dtype=np.int64).T)
+        self._face_rows = self.FT.ravel()
+        self.boundary = np.asarray(boundary, dtype=bool)
+        self.w = np.asarray(vol_share, dtype=np.float64) / np.sum(vol_share)
+        self.c = np.asarray(face_share, dtype=np.float64) / np.sum(face_share)
+        self.face_weight = float(face_weight)
+        self.executor = executor if len(self._chunks) > 1 else None
+        self.evaluations = 0
+
+    def _map(self, fn, *iterables):
+        if self.executor is None:
+            return list(map(fn, *iterables))
+        return list(self.executor.map(fn, *iterables))
+
+    def positions(self, x: np.ndarray):
+        """The map of the flat parameters ``x`` (boundary rows put on the sphere), and those rows' lengths."""
+        P = x.reshape(-1, 3)
+        norm = np.linalg.norm(P[self.boundary], axis=1, keepdims=True)
+        X = P.copy()
+        X[self.boundary] = P[self.boundary] / norm
+        return X, norm
+
+    def __call__(self, x: np.ndarray):
+        """``(E, gradient)`` at ``x``, or ``(inf, None)`` where a tet or a boundary face is not positive."""
+        self.evaluations += 1
+        X, norm = self.positions(x)
+        n = X.shape[0]
+        parts = self._map(lambda chunk: _tet_terms(X, chunk[0]), self._chunks)
+        vol = np.concatenate([v for v, _ in parts]) if len(parts) > 1 else parts[0][0]
+        q = _columns(X, self.FT)
+        h0, h1, h2 = _cross(q[1], q[2]), _cross(q[2], q[0]), _cross(q[0], q[1])
+        det = _dot(q[0], h0) / 6.0
+        if not ((vol > 0).all() and (det > 0).all()):
+            return np.inf, None
+        w, c, lam = self.w, self.c, self.face_weight
+        total, cone = vol.sum(), det.sum()
+        lr = np.log(vol / total / w)
+        lf = np.log(det / cone / c)
+        E = float(w @ (lr * lr) + lam * (c @ (lf * lf)))
+        dv = (2.0 * w * lr / vol - (2.0 * w * lr).sum() / total) / 6.0
+        df = lam * (2.0 * c * lf / det - (2.0 * c * lf).sum() / cone) / 6.0
+        grads = self._map(lambda part, chunk, rows: _tet_gradient(n, rows, part[1], dv[chunk[1]]),
+                          parts, self._chunks, self._rows)
+        G = grads[0] if len(grads) == 1 else np.sum(grads, axis=0)
+        for a in range(3):
+            face = np.concatenate([h0[a] * df, h1[a] * df, h2[a] * df])
+            G[:, a] += np.bincount(self._face_rows, weights=face, minlength=n)
+        # chain rule through x = p / |p| on the boundary: dx/dp = (I - x x^T) / |p|
+        xb, gb = X[self.boundary], G[self.boundary]
+        G[self.boundary] = (gb - (gb * xb).sum(axis=1, keepdims=True) * xb) / norm
+        return E, G.ravel()
+
+
+def preconditioned_lbfgs(fun, x: np.ndarray, precond, *, iterations: int, memory: int = 10,
+                         rel_tolerance: float = 1e-6, first_step: float = 1e-2, callback=None):
+    """Minimise ``fun`` from the admissible ``x`` by L-BFGS in the metric ``precond`` (an SPD inverse).
+
+    Parameters
+    ----------
+    fun : callable
+        ``fun(x) -> (E, gradient)``, or ``(inf, None)`` where ``x`` is not admissible.
+    x : (N,) float array
+        Admissible start.
+    precond : callable
+        ``precond(v) -> K^-1 v`` for the flat (N,) vectors.
+    iterations, memory : int
+        Iteration cap and the number of kept pairs.
+    rel_tolerance : float
+        Stop when an iteration lowers ``E`` by less than this share of it.
+    first_step : float
+        Largest coordinate move of the first (unscaled) step.
+    callback : callable, optional
+        ``callback(iteration, x, E)`` after each iteration.
+
+    Returns
+    -------
+    x : (N,) float array
+    info : dict
+        ``iterations``, ``energy_before``, ``energy_after``, ``stopped`` (why).
+
+    Notes
+    -----
+    The two-loop recursion with ``H0 = gamma K^-1`` needs ``K^-1 q`` of the first loop's result
+    ``q = g - sum a_i y_i``; with ``K^-1 g`` computed once per iteration and ``K^-1 y_i`` kept with
+    each pair it is ``K^-1 g - sum a_i K^-1 y_i``: one metric solve per iteration.
+    ``gamma = s^T y / y^T K^-1 y`` of the newest pair. A backtracking line search (Armijo) halves the
+    step until it is admissible and decreases ``E``.
+    """
+    E, g = fun(x)
+    info = {"iterations": 0, "energy_before": E, "energy_after": E, "stopped": "iterations"}
+    if not np.isfinite(E):
+        info["stopped"] = "inadmissible start"
+        return x, info
+    Kg = precond(g)
+    S, Y, KY = [], [], []
+    gamma = None
+    for it in range(iterations):
+        q = g.copy()
+        r = Kg.copy()
+        alphas = []
+        for s, y, ky in zip(reversed(S), reversed(Y), reversed(KY)):
+            a = (s @ q) / (y @ s)
+            alphas.append(a)
+            q -= a * y
+            r -= a * ky
+        r *= gamma if gamma is not None else first_step / max(np.abs(r).max(), 1e-300)
+        for (s, y), a in zip(zip(S, Y), reversed(alphas)):
+            r += s * (a - (y @ r) / (y @ s))
+        d = -r
+        slope = d @ g
+        if not slope < 0:  # lost descent (rounding): restart from the preconditioned gradient
+            S, Y, KY = [], [], []
+            d = -Kg * (first_step / max(np.abs(Kg).max(), 1e-300))
+            slope = d @ g
+        t = 1.0
+        while t > 1e-10:
+            xn = x + t * d
+            En, gn = fun(xn)
+            if np.isfinite(En) and En <= E + ARMIJO * t * slope:
+                break
+            t *= 0.5
+        else:
+            info["stopped"] = "no admissible decrease"
+            break
+        Kgn = precond(gn)
+        s, y = xn - x, gn - g
+        sy = s @ y
+        if sy > 0:
+            ky = Kgn - Kg
+            S.append(s)
+            Y.append(y)
+            KY.append(ky)
+            gamma = sy / (y @ ky)
+            if len(S) > memory:
+                S.pop(0)
+                Y.pop(0)
+                KY.pop(0)
+        gain = (E - En) / max(abs(E), 1e-300)
+        x, E, g, Kg = xn, En, gn, Kgn
+        info["iterations"] = it + 1
+        if callback is not None:
+            callback(it + 1, x, E)
+        if gain < rel_tolerance:
+            info["stopped"] = "converged"
+            break
+    info["energy_after"] = E
+    return x, info
+
+
+def refine_ball_lbfgs(U: np.ndarray, T: np.ndarray, boundary: np.ndarray, faces: np.ndarray,
+                      vol_share: np.ndarray, face_share: np.ndarray, precond, *, iterations: int = 40,
+                      memory: int = 10, rel_tolerance: float = 1e-6, face_weight: float = FACE_WEIGHT):
+    """Lower the volume distortion of a bijective ball map (module docstring).
+
+    Parameters
+    ----------
+    U : (n, 3) float array
+        A map with no inverted tet and no folded boundary face; boundary rows on the unit sphere.
+    T, boundary, faces, vol_share, face_share
+        As in :class:`BarrierVolumeEnergy`.
+    precond : callable
+        ``K^-1`` of the metric on (n, 3) arrays (:meth:`meshparam.solvers.DirichletSolver.preconditioner`
+        of the shifted Laplacian).
+    iterations, memory, rel_tolerance
+        As in :func:`preconditioned_lbfgs`.
+
+    Returns
+    -------
+    U : (n, 3) float array
+        The refined map, still bijective, boundary rows on the sphere.
+    info : dict
+        The L-BFGS figures, ``evaluations`` of the energy and ``seconds``.
+    """
+    t0 = time.perf_counter()
+    n = U.shape[0]
+
+    def metric(v):
+        return np.asarray(precond(v.reshape(n, 3)), dtype=np.float64).ravel()
+
+    workers = min(os.cpu_count() or 1, 8)
+    # the many small BLAS calls of the loop (dot products, triangular solves) run faster on one thread;
+    # the energy's chunks use the cores instead
+    with serial_blas(), ThreadPoolExecutor(max_workers=workers) as pool:
+        energy = BarrierVolumeEnergy(T, faces, boundary, vol_share, face_share, face_weight=face_weight,
+                                     executor=pool if workers > 1 else None)
+        x, info = preconditioned_lbfgs(energy, np.array(U, dtype=np.float64).ravel(), metric,
+                                       iterations=iterations, memory=memory, rel_tolerance=rel_tolerance)
+    X, _ = energy.positions(x)
+    info["evaluations"] = energy.evaluations
+    info["seconds"] = time.perf_counter() - t0
+    log.info("L-BFGS: energy %.4g -> %.4g in %d iterations (%d evaluations), %.2f s", info["energy_before"],
+             info["energy_after"], info["iterations"], energy.evaluations, info["seconds"])
+    return X, info

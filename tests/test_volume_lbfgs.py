@@ -1,0 +1,114 @@
+"""The preconditioned L-BFGS of the ball map and its barrier energy."""
+import numpy as np
+
+from meshparam.bijectivity import folded_faces
+from meshparam.maps.ball import normalize_solid
+from meshparam.maps.volume_lbfgs import BarrierVolumeEnergy, preconditioned_lbfgs, refine_ball_lbfgs
+from meshparam.solvers import DirichletSolver
+from meshparam.tetbijectivity import inverted_tets
+from meshparam.tetlaplacian import TetLaplacianPattern, tet_cotangent_edge_weights, tet_volumes
+from meshparam.tetvalidation import boundary_faces
+from meshparam.geometry import face_areas
+from meshparam.threads import parallel_blas, serial_blas
+
+from tetmeshes import ball_grid
+
+
+def _setup(k=4):
+    V, T = ball_grid(k)
+    Vn = normalize_solid(V, T)
+    Fb = boundary_faces(T)
+    boundary = np.zeros(len(V), dtype=bool)
+    boundary[np.unique(Fb)] = True
+    return Vn, T, Fb, boundary, np.abs(tet_volumes(Vn, T)), face_areas(Vn, Fb)
+
+
+def _squeezed(Vn, boundary):
+    U = Vn / np.linalg.norm(Vn[boundary], axis=1).max()
+    U[boundary] /= np.linalg.norm(U[boundary], axis=1, keepdims=True)
+    r = np.linalg.norm(U, axis=1, keepdims=True)
+    return U * (0.3 + 0.7 * r)  # a radial squeeze: bijective, the centre's volumes shrunk
+
+
+def test_energy_gradient_matches_finite_differences():
+    Vn, T, Fb, boundary, vol, area = _setup()
+    U = _squeezed(Vn, boundary)
+    energy = BarrierVolumeEnergy(T, Fb, boundary, vol, area, face_weight=0.3)
+    x = U.ravel().copy()
+    E, g = energy(x)
+    assert np.isfinite(E) and E > 0
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        d = rng.standard_normal(x.size)
+        h = 1e-6
+        fd = (energy(x + h * d)[0] - energy(x - h * d)[0]) / (2 * h)
+        assert abs(fd - g @ d) < 1e-6 * max(1.0, abs(fd))
+
+
+def test_energy_is_zero_for_a_volume_preserving_map_and_infinite_when_inverted():
+    Vn, T, Fb, boundary, vol, area = _setup()
+    # the identity's own volumes and cone volumes are the shares: E = 0 (up to the boundary's
+    # projection, so compare the map with itself as the source)
+    U = _squeezed(Vn, boundary)
+    vU = tet_volumes(U, T)
+    cone = np.einsum("ij,ij->i", U[Fb[:, 0]], np.cross(U[Fb[:, 1]], U[Fb[:, 2]])) / 6.0
+    E, _ = BarrierVolumeEnergy(T, Fb, boundary, vU, cone)(U.ravel())
+    assert E < 1e-24
+    X = U.copy()
+    inner = np.flatnonzero(~boundary)[0]
+    X[inner] += 5.0  # throws a vertex far outside: its tets invert
+    assert inverted_tets(X, T) > 0
+    assert BarrierVolumeEnergy(T, Fb, boundary, vol, area)(X.ravel()) == (np.inf, None)
+
+
+def test_lbfgs_with_the_exact_inverse_as_metric_solves_a_quadratic_at_once():
+    rng = np.random.default_rng(0)
+    M = rng.standard_normal((30, 30))
+    A = M @ M.T + 30 * np.eye(30)
+    b = rng.standard_normal(30)
+    fun = lambda x: (0.5 * x @ A @ x - b @ x, A @ x - b)  # noqa: E731
+    Ainv = np.linalg.inv(A)
+    x, info = preconditioned_lbfgs(fun, np.zeros(30), lambda v: Ainv @ v, iterations=5, rel_tolerance=0.0)
+    # the first step is scaled down (first_step), the second, with gamma = 1, lands on the minimum
+    np.testing.assert_allclose(x, np.linalg.solve(A, b), atol=1e-9)
+    assert info["iterations"] <= 5
+    # with the identity as metric it needs many more iterations for the same accuracy
+    x2, info2 = preconditioned_lbfgs(fun, np.zeros(30), lambda v: v, iterations=3, rel_tolerance=0.0)
+    assert np.abs(x2 - np.linalg.solve(A, b)).max() > 1e-6
+
+
+def test_refinement_lowers_the_energy_keeps_the_map_bijective_and_the_boundary_on_the_sphere():
+    Vn, T, Fb, boundary, vol, area = _setup()
+    U = _squeezed(Vn, boundary)
+    P = TetLaplacianPattern(T, len(Vn))
+    data = P.assemble_data(np.ones((len(T), 6)))  # any SPD metric serves; the graph Laplacian here
+    data[P.diag_pos] *= 1.01
+    precond = DirichletSolver(P).preconditioner(data)
+    R, info = refine_ball_lbfgs(U, T, boundary, Fb, vol, area, precond, iterations=30)
+    assert info["energy_after"] < 0.05 * info["energy_before"]
+    assert inverted_tets(R, T) == 0 and folded_faces(R, Fb).size == 0
+    np.testing.assert_allclose(np.linalg.norm(R[boundary], axis=1), 1.0, atol=1e-12)
+
+
+def test_preconditioner_shares_the_analysis_and_inverts_the_matrix():
+    Vn, T, *_ = _setup(3)
+    P = TetLaplacianPattern(T, len(Vn))
+    data = P.assemble_data(tet_cotangent_edge_weights(Vn, T))
+    data[P.diag_pos] *= 1.01
+    solver = DirichletSolver(P)
+    apply = solver.preconditioner(data)
+    b = np.random.default_rng(2).standard_normal((len(Vn), 3))
+    x = apply(b)
+    np.testing.assert_allclose(P.matrix(data) @ x, b, atol=1e-9)
+
+
+def test_blas_thread_limits_nest_and_restore():
+    from threadpoolctl import threadpool_info
+
+    before = [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+    with serial_blas():
+        assert all(i["num_threads"] == 1 for i in threadpool_info() if i["user_api"] == "blas")
+        with parallel_blas():
+            assert [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"] == before
+        assert all(i["num_threads"] == 1 for i in threadpool_info() if i["user_api"] == "blas")
+    assert [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"] == before
