@@ -304,7 +304,6 @@ def _duplicates(Ft, face_id, *, what="face", defect="duplicate_faces"):
 
 def _edge_topology(Ft, face_id, n):
     """Edge counts and the defects that follow from them (half-edge h = 3 f + k: F[f, k] -> F[f, k+1])."""
-    m = len(Ft)
     tail = Ft.ravel()
     head = Ft[:, [1, 2, 0]].ravel()
     lo, hi = np.minimum(tail, head), np.maximum(tail, head)

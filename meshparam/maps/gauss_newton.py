@@ -18,6 +18,7 @@ import scipy.sparse as sp
 
 from ..errors import NumericalError
 from ..solvers import SolverName, resolve_solver
+from ..threads import parallel_blas
 
 log = logging.getLogger(__name__)
 
@@ -165,7 +166,8 @@ class BlockSystem:
             try:
                 if self._symbolic is None:
                     self._symbolic = cholmod_analyze(H, self.ordering)
-                self._symbolic.cholesky_inplace(H)
+                with parallel_blas():
+                    self._symbolic.cholesky_inplace(H)
             except CholmodError as exc:
                 raise NumericalError(f"{what}: system not positive definite ({exc})") from exc
             y = self._symbolic(r)
