@@ -8,15 +8,36 @@ from __future__ import annotations
 import numpy as np
 
 
-def _corner_columns(V: np.ndarray, F: np.ndarray):
-    """Coordinates of the three corners of every face as nine (m,) arrays: (x0, y0, z0), (x1, ...), ..."""
-    X, Y, Z = V[:, 0], V[:, 1], V[:, 2]
-    return [(X[F[:, k]], Y[F[:, k]], Z[F[:, k]]) for k in range(3)]
+def element_columns(X: np.ndarray, ET: np.ndarray):
+    """Corner coordinates of elements as lists of (m,) arrays, ``[[x0, y0, z0], [x1, y1, z1], ...]``.
+
+    ``ET`` is the (c, m) transposed element array (a contiguous copy of ``E.T`` gathers fastest).
+    """
+    return [[X[ET[k], a] for a in range(3)] for k in range(ET.shape[0])]
 
 
-def _cross_columns(a, b):
+def cross_columns(a, b):
     """``a x b`` of two triples of (m,) arrays."""
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
+def dot_columns(a, b):
+    """``a . b`` of two triples of (m,) arrays."""
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def longest_edge_squared(V: np.ndarray, E: np.ndarray) -> np.ndarray:
+    """Squared length of the longest edge of each element (triangles or tets), shape (m,)."""
+    p = element_columns(V, E.T)
+    out = np.zeros(len(E))
+    for a in range(E.shape[1]):
+        for b in range(a + 1, E.shape[1]):
+            np.maximum(out, sum((p[b][i] - p[a][i]) ** 2 for i in range(3)), out=out)
+    return out
+
+
+def _corner_columns(V: np.ndarray, F: np.ndarray):
+    return element_columns(V, F.T)
 
 
 def _edge_cross(V: np.ndarray, F: np.ndarray):
@@ -24,7 +45,7 @@ def _edge_cross(V: np.ndarray, F: np.ndarray):
     p0, p1, p2 = _corner_columns(V, F)
     a = (p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2])
     b = (p2[0] - p0[0], p2[1] - p0[1], p2[2] - p0[2])
-    return _cross_columns(a, b)
+    return cross_columns(a, b)
 
 
 def face_normals_unnormalized(V: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -41,8 +62,7 @@ def face_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
 def triple_products(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """``v0 . (v1 x v2)`` per face, shape (m,): six times the signed volume of the cone to the origin."""
     p0, p1, p2 = _corner_columns(V, F)
-    c = _cross_columns(p1, p2)
-    return p0[0] * c[0] + p0[1] * c[1] + p0[2] * c[2]
+    return dot_columns(p0, cross_columns(p1, p2))
 
 
 def corner_angles(V: np.ndarray, F: np.ndarray) -> np.ndarray:

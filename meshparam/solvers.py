@@ -177,13 +177,16 @@ class DirichletSolver:
         d = np.array(data, dtype=float, copy=True)
         d[fixed[P.row] | fixed[P.col]] = 0.0
         d[P.diag_pos[fixed]] = 1.0
-        A = P.matrix(d)
+        return self._numeric(P.matrix(d)), None
+
+    def _numeric(self, A):
+        """Numeric CHOLMOD factor of ``A`` (on the full pattern) on the shared symbolic analysis."""
         if self._symbolic is None:
             self._symbolic = cholmod_analyze(A, self.ordering)
         factor = self._symbolic.copy()
         with parallel_blas():
             factor.cholesky_inplace(A)
-        return factor, None
+        return factor
 
     def preconditioner(self, data: np.ndarray):
         """A solver ``b -> A^-1 b`` of the SPD matrix with values ``data`` on all rows of the pattern.
@@ -198,14 +201,9 @@ class DirichletSolver:
             from sksparse.cholmod import CholmodError
 
             try:
-                if self._symbolic is None:
-                    self._symbolic = cholmod_analyze(A, self.ordering)
-                factor = self._symbolic.copy()
-                with parallel_blas():
-                    factor.cholesky_inplace(A)
+                return self._numeric(A)
             except CholmodError as exc:
                 raise NumericalError(f"preconditioner: matrix not positive definite ({exc})") from exc
-            return factor
         lu = spla.splu(A.tocsc())
         return lu.solve
 

@@ -22,6 +22,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from .errors import MeshParamError, MeshValidationError
+from .geometry import longest_edge_squared
 from .tetlaplacian import tet_dihedral_angles, tet_volumes
 from .validation import _component_sizes, _duplicates, _plural, _size_list
 from .validation import _inspect as _inspect_surface
@@ -312,13 +313,7 @@ def _sorted(defects):
 def _degenerate_mask(V, T, vol, ok):
     zero = np.zeros(len(T), dtype=bool)
     if ok.any():
-        To = T[ok] if not ok.all() else T
-        X, Y, Z = V[:, 0], V[:, 1], V[:, 2]
-        longest2 = np.zeros(len(To))
-        for a in range(4):
-            for b in range(a + 1, 4):
-                i, j = To[:, a], To[:, b]
-                np.maximum(longest2, (X[j] - X[i]) ** 2 + (Y[j] - Y[i]) ** 2 + (Z[j] - Z[i]) ** 2, out=longest2)
+        longest2 = longest_edge_squared(V, T[ok] if not ok.all() else T)
         a = np.abs(vol[ok])
         zero[ok] = (a <= DEGENERATE_VOLUME_RTOL * a.mean()) | (6.0 * a <= DEGENERATE_VOLUME_RTOL * longest2 ** 1.5)
     return zero

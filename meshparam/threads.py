@@ -4,8 +4,9 @@ Two OpenBLAS thread pools are loaded in one process (NumPy's own and the system 
 links), each with a thread per core that busy-waits after its work. Their spinning threads compete
 with each other and with the main thread, so the many small BLAS calls of an iterative loop (dot
 products of 60K-vectors, triangular solves of a sparse factor) run several times slower with 2
-threads than with 1 (measured on 2 cores: a dot product 1.6 ms against 0.2 ms, a 3-column solve with
-the Cholesky factor of a 20K-vertex volumetric Laplacian 35 ms against 15 ms). Numeric
+threads than with 1 (measured on 2 cores in the L-BFGS of :mod:`meshparam.maps.volume_lbfgs`: a line
+with two 60K dot products 1.6 ms against 0.2 ms, a 3-column solve with the Cholesky factor of a
+20K-vertex volumetric Laplacian 35 ms against 13-15 ms). Numeric
 factorizations, on the other hand, gain from the threads (0.106 s with 1, 0.058 s with 2 on a
 50K-vertex surface Laplacian). :func:`serial_blas` limits every BLAS library to one thread for the
 duration of a block; :func:`parallel_blas` restores the default inside it (around a factorization).

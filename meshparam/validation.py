@@ -19,7 +19,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from .errors import MeshParamError, MeshValidationError
-from .geometry import corner_angles, face_areas, signed_volume
+from .geometry import corner_angles, face_areas, longest_edge_squared, signed_volume
 
 __all__ = ["DEFECTS", "SurfaceInfo", "check_surface", "validate_surface"]
 
@@ -256,11 +256,7 @@ def _degenerate(V, F, finite, repeated):
     if ok.any():
         Fo = F[ok] if not ok.all() else F
         twice_area = 2.0 * face_areas(V, Fo)
-        X, Y, Z = V[:, 0], V[:, 1], V[:, 2]
-        longest2 = np.zeros(len(Fo))
-        for k in range(3):
-            i, j = Fo[:, k], Fo[:, (k + 1) % 3]
-            np.maximum(longest2, (X[j] - X[i]) ** 2 + (Y[j] - Y[i]) ** 2 + (Z[j] - Z[i]) ** 2, out=longest2)
+        longest2 = longest_edge_squared(V, Fo)
         zero[ok] = (twice_area <= DEGENERATE_AREA_RTOL * twice_area.mean()) | (
             twice_area <= DEGENERATE_AREA_RTOL * longest2)
     bad = np.flatnonzero(zero | repeated)

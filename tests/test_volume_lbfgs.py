@@ -68,10 +68,10 @@ def test_lbfgs_with_the_exact_inverse_as_metric_solves_a_quadratic_at_once():
     b = rng.standard_normal(30)
     fun = lambda x: (0.5 * x @ A @ x - b @ x, A @ x - b)  # noqa: E731
     Ainv = np.linalg.inv(A)
-    x, info = preconditioned_lbfgs(fun, np.zeros(30), lambda v: Ainv @ v, iterations=5, rel_tolerance=0.0)
+    x, info = preconditioned_lbfgs(fun, np.zeros(30), lambda v: Ainv @ v, iterations=2, rel_tolerance=0.0)
     # the first step is scaled down (first_step), the second, with gamma = 1, lands on the minimum
+    assert info["iterations"] == 2
     np.testing.assert_allclose(x, np.linalg.solve(A, b), atol=1e-9)
-    assert info["iterations"] <= 5
     # with the identity as metric it needs many more iterations for the same accuracy
     x2, info2 = preconditioned_lbfgs(fun, np.zeros(30), lambda v: v, iterations=3, rel_tolerance=0.0)
     assert np.abs(x2 - np.linalg.solve(A, b)).max() > 1e-6

@@ -42,9 +42,9 @@ GN_REL_TOLERANCE = 0.1
 LARGE_VERTICES = 40_000
 LARGE_ITERATIONS = 10
 
-#: L-BFGS iterations of the refined and the fast method. Measured on the 105K-tet deformed cube from
-#: the harmonic map (D = 0.171): 15 iterations D = 0.0166, 30 0.0089-0.0093, 40 0.0070-0.0071 (about
-#: 40 ms an iteration on 2 cores); Alg. 4.4 reaches 0.0194.
+#: L-BFGS iterations of the refined and the fast method, as (least, most, work): see
+#: :func:`lbfgs_iteration_cap`. Measured on the 105K-tet deformed cube from the harmonic map (D = 0.171):
+#: 15 iterations D = 0.0168, 40 iterations 0.0075 (33-45 ms an iteration on 2 cores); Alg. 4.4 reaches 0.0198.
 LBFGS_ITERATIONS = (40, 400, 4.2e6)
 FAST_ITERATIONS = (15, 100, 1.0e6)
 #: Gauss-Newton steps of the boundary's equiareal map under the L-BFGS methods, which let the boundary
@@ -150,9 +150,6 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
 
     if method not in ("paper", "refined", "fast", "newton"):
         raise ValueError(f"method must be 'refined', 'fast', 'newton' or 'paper', got {method!r}")
-    # above LARGE_VERTICES the L-BFGS metric would be an AMG V-cycle, too weak a preconditioner (1M tets:
-    # D = 0.033 after 40 iterations, 39 s, against 0.0070 in 26 s for the line-searched iterations)
-    lbfgs = method in ("refined", "fast") and np.asarray(V).shape[0] <= LARGE_VERTICES
     t0 = time.perf_counter()
     V = np.asarray(V, dtype=np.float64)
     T = np.asarray(T)
@@ -166,6 +163,10 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
             T_work = T_work[:, [0, 1, 3, 2]]
         Fb = boundary_faces(T_work)
     n = V.shape[0]
+    large = n > LARGE_VERTICES
+    # above LARGE_VERTICES the L-BFGS metric would be an AMG V-cycle, too weak a preconditioner (1M tets:
+    # D = 0.033 after 40 iterations, 39 s, against 0.0072 in 22 s for the line-searched iterations)
+    lbfgs = method in ("refined", "fast") and not large
     Vn = normalize_solid(V, T_work)
     vs = np.abs(tet_volumes(Vn, T_work))
     timings = {"prepare": time.perf_counter() - t0}
@@ -193,7 +194,6 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
 
     # harmonic extension (step 4)
     t = time.perf_counter()
-    large = n > LARGE_VERTICES
     cap = max_iterations if max_iterations is not None else (
         10 if method == "paper" else 0 if lbfgs else LARGE_ITERATIONS if large else 3)
     be = pick_backend(backend, T_work.shape[0] * (1 + cap))
@@ -211,9 +211,9 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
     # the iteration (4.20)
     t = time.perf_counter()
     if lbfgs and max_iterations is None and inverted_tet_mask(g, T_work).any():
-        # the L-BFGS needs a bijective start: the iterations (4.20) first remove most inversions, which
-        # makes the untangling local (octopus_low_tet: 103 inverted tets in the harmonic map, untangled
-        # in 16.5 s; after ten iterations in 0.2 s)
+        # the L-BFGS needs a bijective start, and the untangler's map is a rough one: the iterations
+        # (4.20) first (bunny_7k's fTetWild solid: D = 0.0292 with them, 0.26 without; spot_tet and
+        # octopus_low_tet within 0.0002 either way)
         cap = LARGE_ITERATIONS
     Eg = scaled_stretch_energy(vs, T_work, g)
     history = [Eg]

@@ -27,6 +27,7 @@ import time
 import numpy as np
 
 from ..tetlaplacian import tet_volumes
+from .volume_lbfgs import BarrierVolumeEnergy, preconditioned_lbfgs, pull_back, retract
 
 log = logging.getLogger(__name__)
 
@@ -108,14 +109,14 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
         m = support.size
 
         def energy(x):
-            Q, norm = _retract(x.reshape(-1, 3), on_sphere)
+            Q, norm = retract(x.reshape(-1, 3), on_sphere)
             X = base.copy()
             X[free_local] = Q
             vol, tet_grads, det, face_grads = _element_volumes(X, Tl, Fl)
             s = np.maximum(0.0, t_target - vol) / t_scale
             sf = np.maximum(0.0, f_target - det) / f_scale
             g = _gradient(m, Tl, tet_grads, -2.0 * s / t_scale, Fl, face_grads, -2.0 * sf / f_scale)
-            return float(s @ s + sf @ sf), _pull_back(g[free_local], Q, on_sphere, norm).ravel()
+            return float(s @ s + sf @ sf), pull_back(g[free_local], Q, on_sphere, norm).ravel()
 
         res = minimize(energy, U[idx].ravel(), jac=True, method="L-BFGS-B",
                        options={"maxiter": max_iterations, "maxfun": 2 * max_iterations, "gtol": 1e-16,
@@ -144,21 +145,6 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
     info["folded_after"] = int(bad_f.sum())
     info["seconds"] = time.perf_counter() - t0
     return U, info
-
-
-def _retract(P, on_sphere):
-    """``P`` with the rows ``on_sphere`` put on the unit sphere (``x = p / |p|``), and their lengths."""
-    norm = np.linalg.norm(P[on_sphere], axis=1, keepdims=True)
-    X = P.copy()
-    X[on_sphere] = P[on_sphere] / norm
-    return X, norm
-
-
-def _pull_back(G, X, on_sphere, norm):
-    """A gradient in ``x`` as one in ``p`` on the retracted rows (``dx/dp = (I - x x^T) / |p|``)."""
-    q, gb = X[on_sphere], G[on_sphere]
-    G[on_sphere] = (gb - (gb * q).sum(axis=1, keepdims=True) * q) / norm
-    return G
 
 
 def _element_volumes(X, T, F):
@@ -203,9 +189,11 @@ def polish_ball_map(U, T, boundary, faces, vol_src, face_share, *, iterations: i
 
     Minimises ``sum w_tau log(rho_tau)^2 + face_weight * sum c_t log(gamma_t)^2`` (``rho`` the
     normalised volume ratios, ``gamma`` the boundary faces' normalised cone-volume ratios against
-    their area shares ``c_t``), a barrier for both: it is infinite at a flat tet or face. L-BFGS with
-    a backtracking line search that refuses any inverting or folding step; boundary vertices
-    parametrised radially stay on the sphere. Used after :func:`untangle_ball_map`, where the
+    their area shares ``c_t``), a barrier for both: it is infinite at a flat tet or face
+    (:class:`meshparam.maps.volume_lbfgs.BarrierVolumeEnergy`), by
+    :func:`~meshparam.maps.volume_lbfgs.preconditioned_lbfgs` in the plain (identity) metric, whose line
+    search refuses any inverting or folding step; boundary vertices parametrised radially stay on the
+    sphere. Used after :func:`untangle_ball_map`, where the
     Gauss-Newton steps, damped by the near-flat tets the untangling leaves, stall.
 
     Returns
@@ -215,79 +203,12 @@ def polish_ball_map(U, T, boundary, faces, vol_src, face_share, *, iterations: i
         ``iterations``, ``energy_before``, ``energy_after``, ``seconds``.
     """
     t0 = time.perf_counter()
-    T = np.asarray(T, dtype=np.int64)
-    faces = np.asarray(faces, dtype=np.int64)
-    n = U.shape[0]
-    w = vol_src / vol_src.sum()
-    c = face_share / face_share.sum()
-
-    def energy(x):
-        X, norm = _retract(x.reshape(-1, 3), boundary)
-        vol, tet_grads, det, face_grads = _element_volumes(X, T, faces)
-        if (vol <= 0).any() or (det <= 0).any():
-            return np.inf, None
-        total, cone = vol.sum(), det.sum()
-        lr = np.log(vol / total / w)
-        lf = np.log(det / cone / c)
-        E = float(w @ (lr * lr) + face_weight * (c @ (lf * lf)))
-        dv = 2.0 * w * lr / vol - (2.0 * w * lr).sum() / total
-        df = face_weight * (2.0 * c * lf / det - (2.0 * c * lf).sum() / cone)
-        g = _gradient(n, T, tet_grads, dv, faces, face_grads, df)
-        return E, _pull_back(g, X, boundary, norm).ravel()
-
-    x, E0, E, steps = _lbfgs(energy, np.array(U, dtype=np.float64).ravel(), iterations=iterations, memory=memory)
-    P = x.reshape(-1, 3)
-    P[boundary] /= np.linalg.norm(P[boundary], axis=1, keepdims=True)
-    info = {"iterations": steps, "energy_before": E0, "energy_after": E, "seconds": time.perf_counter() - t0}
-    log.info("polish: energy %.4g -> %.4g in %d L-BFGS iterations, %.2f s", E0, E, steps, info["seconds"])
+    energy = BarrierVolumeEnergy(T, faces, boundary, vol_src, face_share, face_weight=face_weight)
+    x, info = preconditioned_lbfgs(energy, np.array(U, dtype=np.float64).ravel(), lambda v: v,
+                                   iterations=iterations, memory=memory, rel_tolerance=1e-10, first_step=1e-3)
+    P, _ = energy.positions(x)
+    info = {"iterations": info["iterations"], "energy_before": info["energy_before"],
+            "energy_after": info["energy_after"], "seconds": time.perf_counter() - t0}
+    log.info("polish: energy %.4g -> %.4g in %d L-BFGS iterations, %.2f s", info["energy_before"],
+             info["energy_after"], info["iterations"], info["seconds"])
     return P, info
-
-
-def _lbfgs(fun, x, *, iterations, memory, rel_tolerance=1e-10):
-    """Minimise ``fun`` (returns (E, gradient), or (inf, None) where inadmissible) from an admissible ``x``.
-
-    Returns (x, E at the start, E at the end, iterations).
-    """
-    E, g = fun(x)
-    E0 = E
-    if not np.isfinite(E):
-        return x, E0, E, 0
-    S, Y = [], []
-    for it in range(iterations):
-        q = g.copy()
-        alphas = []
-        for s, y in zip(reversed(S), reversed(Y)):
-            a = (s @ q) / (y @ s)
-            alphas.append(a)
-            q -= a * y
-        if S:
-            q *= (S[-1] @ Y[-1]) / (Y[-1] @ Y[-1])
-        else:  # first step: a small move of the largest coordinate
-            q *= 1e-3 / max(np.abs(q).max(), 1e-300)
-        for (s, y), a in zip(zip(S, Y), reversed(alphas)):
-            q += s * (a - (y @ q) / (y @ s))
-        d = -q
-        slope = d @ g
-        if slope >= 0:
-            d, slope, S, Y = -g, -(g @ g), [], []
-        t = 1.0
-        while t > 1e-12:
-            xn = x + t * d
-            En, gn = fun(xn)
-            if np.isfinite(En) and En <= E + 1e-4 * t * slope:
-                break
-            t *= 0.5
-        else:
-            return x, E0, E, it
-        s, y = xn - x, gn - g
-        if s @ y > 1e-300:
-            S.append(s)
-            Y.append(y)
-            if len(S) > memory:
-                S.pop(0)
-                Y.pop(0)
-        done = E - En <= rel_tolerance * abs(E)
-        x, E, g = xn, En, gn
-        if done:
-            return x, E0, E, it + 1
-    return x, E0, E, iterations

@@ -15,9 +15,10 @@ stays bijective. Boundary vertices glide on the sphere (parametrised radially, `
 The metric of the L-BFGS is the source's volumetric Laplacian ``L`` (4.12)-(4.14) with its diagonal
 raised by :data:`SHIFT`, over all vertices, factored once on the symbolic analysis of the harmonic
 solve (or one AMG hierarchy for large solids): in that metric the iterations see the mesh as
-smooth, and 40 of them take the 105K-tet cube from the harmonic map's D = 0.171 to 0.0071 in 1.6 s
-on 2 cores (unpreconditioned L-BFGS needs thousands). The two-loop recursion applies the metric
-once per iteration: the preconditioned differences ``K^-1 y`` are kept with the pairs.
+smooth, and 40 of them take the 105K-tet cube from the harmonic map's D = 0.171 to 0.0075 in 1.3-1.9 s
+on 2 cores (with the interior block's factor and a diagonal for the boundary rows as the metric:
+0.0099). The two-loop recursion applies the metric once per iteration: the preconditioned differences
+``K^-1 y`` are kept with the pairs.
 """
 from __future__ import annotations
 
@@ -28,6 +29,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from ..geometry import cross_columns, dot_columns, element_columns
 from ..threads import serial_blas
 
 log = logging.getLogger(__name__)
@@ -41,27 +43,29 @@ FACE_WEIGHT = 0.01
 ARMIJO = 1e-4
 
 
-def _columns(X: np.ndarray, ET: np.ndarray):
-    """Coordinates of the corners of elements as lists of (m,) arrays: ``[[x0, y0, z0], [x1, ...], ...]``."""
-    return [[X[ET[k], a] for a in range(3)] for k in range(ET.shape[0])]
+def retract(P: np.ndarray, on_sphere: np.ndarray):
+    """``P`` with the rows ``on_sphere`` put on the unit sphere (``x = p / |p|``), and their lengths."""
+    norm = np.linalg.norm(P[on_sphere], axis=1, keepdims=True)
+    X = P.copy()
+    X[on_sphere] = P[on_sphere] / norm
+    return X, norm
 
 
-def _cross(a, b):
-    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-
-
-def _dot(a, b):
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+def pull_back(G: np.ndarray, X: np.ndarray, on_sphere: np.ndarray, norm: np.ndarray) -> np.ndarray:
+    """A gradient in ``x`` as one in ``p`` on the retracted rows (``dx/dp = (I - x x^T) / |p|``), in place."""
+    q, gb = X[on_sphere], G[on_sphere]
+    G[on_sphere] = (gb - (gb * q).sum(axis=1, keepdims=True) * q) / norm
+    return G
 
 
 def _tet_terms(X: np.ndarray, TT: np.ndarray):
     """Signed volumes of the tets ``TT`` (4, k) and 6 x the volume gradients at their corners 1-3."""
-    p = _columns(X, TT)
+    p = element_columns(X, TT)
     d1 = [p[1][a] - p[0][a] for a in range(3)]
     d2 = [p[2][a] - p[0][a] for a in range(3)]
     d3 = [p[3][a] - p[0][a] for a in range(3)]
-    g1, g2, g3 = _cross(d2, d3), _cross(d3, d1), _cross(d1, d2)
-    return _dot(d1, g1) / 6.0, (g1, g2, g3)
+    g1, g2, g3 = cross_columns(d2, d3), cross_columns(d3, d1), cross_columns(d1, d2)
+    return dot_columns(d1, g1) / 6.0, (g1, g2, g3)
 
 
 def _tet_gradient(n: int, rows: np.ndarray, grads, dv: np.ndarray) -> np.ndarray:
@@ -129,11 +133,7 @@ class BarrierVolumeEnergy:
 
     def positions(self, x: np.ndarray):
         """The map of the flat parameters ``x`` (boundary rows put on the sphere), and those rows' lengths."""
-        P = x.reshape(-1, 3)
-        norm = np.linalg.norm(P[self.boundary], axis=1, keepdims=True)
-        X = P.copy()
-        X[self.boundary] = P[self.boundary] / norm
-        return X, norm
+        return retract(x.reshape(-1, 3), self.boundary)
 
     def __call__(self, x: np.ndarray):
         """``(E, gradient)`` at ``x``, or ``(inf, None)`` where a tet or a boundary face is not positive."""
@@ -142,9 +142,9 @@ class BarrierVolumeEnergy:
         n = X.shape[0]
         parts = self._map(lambda chunk: _tet_terms(X, chunk[0]), self._chunks)
         vol = np.concatenate([v for v, _ in parts]) if len(parts) > 1 else parts[0][0]
-        q = _columns(X, self.FT)
-        h0, h1, h2 = _cross(q[1], q[2]), _cross(q[2], q[0]), _cross(q[0], q[1])
-        det = _dot(q[0], h0) / 6.0
+        q = element_columns(X, self.FT)
+        h0, h1, h2 = cross_columns(q[1], q[2]), cross_columns(q[2], q[0]), cross_columns(q[0], q[1])
+        det = dot_columns(q[0], h0) / 6.0
         if not ((vol > 0).all() and (det > 0).all()):
             return np.inf, None
         w, c, lam = self.w, self.c, self.face_weight
@@ -160,10 +160,7 @@ class BarrierVolumeEnergy:
         for a in range(3):
             face = np.concatenate([h0[a] * df, h1[a] * df, h2[a] * df])
             G[:, a] += np.bincount(self._face_rows, weights=face, minlength=n)
-        # chain rule through x = p / |p| on the boundary: dx/dp = (I - x x^T) / |p|
-        xb, gb = X[self.boundary], G[self.boundary]
-        G[self.boundary] = (gb - (gb * xb).sum(axis=1, keepdims=True) * xb) / norm
-        return E, G.ravel()
+        return E, pull_back(G, X, self.boundary, norm).ravel()
 
 
 def preconditioned_lbfgs(fun, x: np.ndarray, precond, *, iterations: int, memory: int = 10,
