@@ -66,6 +66,12 @@ def test_spot_tet_published_inverts_refined_does_not():
     assert refined.metrics["boundary_folded_faces"] == 0
     assert refined.metrics["total_volume_distortion"] < 0.5 * paper["total_volume_distortion"]
     assert refined.iterations > 0 and np.all(np.diff(refined.energy_history[-5:]) <= 0)
+    # the harmonic map's tangle is wide here (the untangling frees > 10 % of the vertices), so the
+    # L-BFGS gets more than its usual iterations
+    from meshparam.maps.ball import WIDE_TANGLE_SHARE, lbfgs_iteration_cap
+
+    assert refined.info["untangling"]["free_vertices"] > WIDE_TANGLE_SHARE * len(V)
+    assert refined.info["lbfgs"]["iterations"] > lbfgs_iteration_cap("refined", len(T))
 
 
 def test_planted_inversions_are_untangled():

@@ -50,7 +50,14 @@ FAST_ITERATIONS = (15, 100, 1.0e6)
 #: Gauss-Newton steps of the boundary's equiareal map under the L-BFGS methods, which let the boundary
 #: glide afterwards anyway.
 BOUNDARY_GN_ITERATIONS = 3
-POLISH_BEFORE_LBFGS = False
+#: A tangle is wide when its untangling had to free more than this share of the vertices: the L-BFGS then
+#: starts from the untangler's rough map.
+WIDE_TANGLE_SHARE = 0.1
+#: ... and gets this many times its usual iterations. Measured on fTetWild's solid of bunny_7k (23.3K tets,
+#: 61 % of the vertices on the boundary, 21 % freed by the untangling): D = 0.0292 after the usual 180
+#: iterations, 0.0093 after 500 (Alg. 4.4: 0.0533); on the david, fandisk and max_planck solids (10-45 %
+#: freed) 600 iterations change D by at most 0.0005.
+WIDE_TANGLE_ITERATIONS = 3
 
 
 def lbfgs_iteration_cap(method: str, n_tets: int) -> int:
@@ -121,7 +128,8 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
         Cap on the Gauss-Newton steps of ``"newton"``.
     lbfgs_iterations : int, optional
         Cap on the L-BFGS iterations of ``"refined"`` (default :data:`LBFGS_ITERATIONS`) and ``"fast"``
-        (:data:`FAST_ITERATIONS`).
+        (:data:`FAST_ITERATIONS`); ``"refined"`` takes :data:`WIDE_TANGLE_ITERATIONS` times more after a
+        wide untangling (:data:`WIDE_TANGLE_SHARE`).
     tolerance : float
         ``epsilon`` of Alg. 4.4 on the decrease of the scaled stretch energy (see
         :func:`scaled_stretch_energy`; the solid is scaled to volume 4 pi / 3 first).
@@ -240,6 +248,7 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
     timings["vsem"] = time.perf_counter() - t
     n_gn = 0
     untangled = None
+    wide = False
     lbfgs_info = None
     gn_solver = "auto" if solver == "amg" else solver
     skip_gn = large or lbfgs
@@ -258,7 +267,7 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
         if inverted_tet_mask(g, T_work).any() or folded_faces(g, Fb).size:
             t = time.perf_counter()
             g, untangled = untangle_ball_map(g, T_work, fixed, Fb, vol_share, face_share)
-            wide = untangled["free_vertices"] > 0.1 * n and not large
+            wide = untangled["free_vertices"] > WIDE_TANGLE_SHARE * n and not large
             if wide and (not lbfgs or n - bverts.size < 0.05 * n):
                 # a tangle this wide (limbs with no interior vertex) leaves near-flat tets everywhere,
                 # which stall the damped Gauss-Newton steps: a barrier descent first. The L-BFGS needs it
@@ -279,7 +288,8 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
             metric = laplacian.copy()
             metric[pattern.diag_pos] *= 1.0 + METRIC_SHIFT
             precond = dsolver.preconditioner(metric)
-            its = lbfgs_iterations if lbfgs_iterations is not None else lbfgs_iteration_cap(method, len(T_work))
+            its = lbfgs_iterations if lbfgs_iterations is not None else (
+                lbfgs_iteration_cap(method, len(T_work)) * (WIDE_TANGLE_ITERATIONS if wide and method == "refined" else 1))
             g, lbfgs_info = refine_ball_lbfgs(g, T_work, fixed, Fb, vol_share, face_share, precond, iterations=its)
             history.append(scaled_stretch_energy(vs, T_work, g))
             timings["lbfgs"] = time.perf_counter() - t
