@@ -71,7 +71,8 @@ def test_spot_tet_published_inverts_refined_does_not():
     from meshparam.maps.ball import WIDE_TANGLE_SHARE, lbfgs_iteration_cap
 
     assert refined.info["untangling"]["free_vertices"] > WIDE_TANGLE_SHARE * len(V)
-    assert refined.info["lbfgs"]["iterations"] > lbfgs_iteration_cap("refined", len(T))
+    lb = refined.info["lbfgs"]
+    assert lb["iterations"] + lb["star"]["iterations"] > lbfgs_iteration_cap("refined", len(T))
 
 
 def test_planted_inversions_are_untangled():
@@ -114,7 +115,8 @@ def test_fast_and_newton_beat_the_paper_without_its_inverted_tets():
         D[method] = res.metrics["total_volume_distortion"]
         if method == "fast":
             assert res.info["gauss_newton"] == "not used (fast)" and res.info["gauss_newton_iterations"] == 0
-            assert res.info["lbfgs"]["iterations"] == lbfgs_iteration_cap("fast", len(T)) == 100
+            lb = res.info["lbfgs"]
+            assert lb["iterations"] + lb["star"]["iterations"] == lbfgs_iteration_cap("fast", len(T)) == 100
         else:
             assert res.info["lbfgs"] is None and res.info["gauss_newton_iterations"] > 0
     assert D["fast"] < 0.5 * D["paper"] and D["newton"] < 0.5 * D["paper"]

@@ -45,6 +45,34 @@ def test_energy_gradient_matches_finite_differences():
         assert abs(fd - g @ d) < 1e-6 * max(1.0, abs(fd))
 
 
+def test_star_energy_gradient_matches_finite_differences():
+    Vn, T, Fb, boundary, vol, area = _setup()
+    U = _squeezed(Vn, boundary)
+    energy = BarrierVolumeEnergy(T, Fb, boundary, vol, area, star_weight=1.0, tet_weight=0.1)
+    x = U.ravel().copy()
+    E, g = energy(x)
+    star_only = BarrierVolumeEnergy(T, Fb, boundary, vol, area, star_weight=1.0, tet_weight=0.0)
+    assert np.isfinite(E) and star_only(x)[0] > 0
+    rng = np.random.default_rng(3)
+    for fun, grad in ((energy, g), (star_only, star_only(x)[1])):
+        for _ in range(3):
+            d = rng.standard_normal(x.size)
+            h = 1e-6
+            fd = (fun(x + h * d)[0] - fun(x - h * d)[0]) / (2 * h)
+            assert abs(fd - grad @ d) < 1e-6 * max(1.0, abs(fd))
+
+
+def test_star_energy_is_zero_at_the_source_volumes():
+    Vn, T, Fb, boundary, vol, area = _setup()
+    U = _squeezed(Vn, boundary)
+    vU = tet_volumes(U, T)
+    cone = np.einsum("ij,ij->i", U[Fb[:, 0]], np.cross(U[Fb[:, 1]], U[Fb[:, 2]])) / 6.0
+    E, _ = BarrierVolumeEnergy(T, Fb, boundary, vU, cone, star_weight=1.0)(U.ravel())
+    assert E < 1e-24
+    # and it is what (6.1) measures: D = sum_v |a_v - b_v| / 4 > 0 exactly where E_star > 0
+    assert BarrierVolumeEnergy(T, Fb, boundary, vol, area, star_weight=1.0, tet_weight=0.0)(U.ravel())[0] > 1e-4
+
+
 def test_energy_is_zero_for_a_volume_preserving_map_and_infinite_when_inverted():
     Vn, T, Fb, boundary, vol, area = _setup()
     # the identity's own volumes and cone volumes are the shares: E = 0 (up to the boundary's
@@ -88,6 +116,25 @@ def test_refinement_lowers_the_energy_keeps_the_map_bijective_and_the_boundary_o
     assert info["energy_after"] < 0.05 * info["energy_before"]
     assert inverted_tets(R, T) == 0 and folded_faces(R, Fb).size == 0
     np.testing.assert_allclose(np.linalg.norm(R[boundary], axis=1), 1.0, atol=1e-12)
+
+
+def test_star_phase_lowers_the_total_volume_distortion():
+    from meshparam.tetbijectivity import tet_volume_metrics
+
+    Vn, T, Fb, boundary, vol, area = _setup()
+    U = _squeezed(Vn, boundary)
+    P = TetLaplacianPattern(T, len(Vn))
+    data = P.assemble_data(tet_cotangent_edge_weights(Vn, T))
+    data[P.diag_pos] *= 1.01
+    precond = DirichletSolver(P).preconditioner(data)
+    A, _ = refine_ball_lbfgs(U, T, boundary, Fb, vol, area, precond, iterations=30)
+    B, info = refine_ball_lbfgs(U, T, boundary, Fb, vol, area, precond, iterations=20, star_iterations=10)
+    assert info["star"]["energy_after"] < info["star"]["energy_before"]
+    assert inverted_tets(B, T) == 0 and folded_faces(B, Fb).size == 0
+    np.testing.assert_allclose(np.linalg.norm(B[boundary], axis=1), 1.0, atol=1e-12)
+    DA = tet_volume_metrics(Vn, T, A)["total_volume_distortion"]
+    DB = tet_volume_metrics(Vn, T, B)["total_volume_distortion"]
+    assert DB < 0.8 * DA
 
 
 def test_preconditioner_shares_the_analysis_and_inverts_the_matrix():

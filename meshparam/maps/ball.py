@@ -58,6 +58,9 @@ WIDE_TANGLE_SHARE = 0.1
 #: iterations, 0.0093 after 500 (Alg. 4.4: 0.0533); on the david, fandisk and max_planck solids (10-45 %
 #: freed) 600 iterations change D by at most 0.0005.
 WIDE_TANGLE_ITERATIONS = 3
+#: Share of the L-BFGS iterations spent on the vertex-star energy (the quantity of (6.1)) after those on
+#: the tet energy (:func:`meshparam.maps.volume_lbfgs.refine_ball_lbfgs`).
+STAR_SHARE = 0.25
 
 
 def lbfgs_iteration_cap(method: str, n_tets: int) -> int:
@@ -115,9 +118,10 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
         iteration (4.20) until the stretch energy decreases by less than ``tolerance`` (at most 10
         iterations). ``"refined"`` (default): the harmonic map, its inverted tets untangled
         (:mod:`meshparam.maps.untangle`), then the preconditioned L-BFGS of
-        :mod:`meshparam.maps.volume_lbfgs` on a barrier energy of the log volume ratios, the boundary
-        gliding on the sphere; no step inverts a tet or folds a boundary face. ``"fast"``: the same
-        with fewer iterations. ``"newton"``: three line-searched iterations of (4.20), then the
+        :mod:`meshparam.maps.volume_lbfgs` on a barrier energy of the log volume ratios of the tets,
+        then (the last :data:`STAR_SHARE` of the iterations) of the vertex stars that (6.1) measures,
+        the boundary gliding on the sphere; no step inverts a tet or folds a boundary face. ``"fast"``:
+        the same with fewer iterations. ``"newton"``: three line-searched iterations of (4.20), then the
         Gauss-Newton refinement of :mod:`meshparam.maps.volume_newton` (the lowest distortion, at
         several times the cost; above :data:`LARGE_VERTICES` vertices it runs ten line-searched
         iterations of (4.20) and the untangling instead).
@@ -290,7 +294,9 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
             precond = dsolver.preconditioner(metric)
             its = lbfgs_iterations if lbfgs_iterations is not None else (
                 lbfgs_iteration_cap(method, len(T_work)) * (WIDE_TANGLE_ITERATIONS if wide and method == "refined" else 1))
-            g, lbfgs_info = refine_ball_lbfgs(g, T_work, fixed, Fb, vol_share, face_share, precond, iterations=its)
+            star_its = int(round(STAR_SHARE * its))
+            g, lbfgs_info = refine_ball_lbfgs(g, T_work, fixed, Fb, vol_share, face_share, precond,
+                                              iterations=its - star_its, star_iterations=star_its)
             history.append(scaled_stretch_energy(vs, T_work, g))
             timings["lbfgs"] = time.perf_counter() - t
         left = int(inverted_tet_mask(g, T_work).sum())

@@ -19,6 +19,14 @@ smooth, and 40 of them take the 105K-tet cube from the harmonic map's D = 0.171 
 on 2 cores (with the interior block's factor and a diagonal for the boundary rows as the metric:
 0.0099). The two-loop recursion applies the metric once per iteration: the preconditioned differences
 ``K^-1 y`` are kept with the pairs.
+
+The total volume distortion (6.1) is measured on vertex stars (the volume share of the tets around each
+vertex, a smoothed measure), which the tet term above evens out only indirectly: it spends its effort
+on single badly shaped tets. A last phase therefore minimises the vertex-star energy
+``sum_v (a_v / 4) log(b_v / a_v)^2`` (:class:`BarrierVolumeEnergy` with ``star_weight``), the tet
+term kept at a tenth as a regulariser and the barrier unchanged. Measured on the 105K-tet cube: 30
+tet iterations then 10 star iterations give D = 0.0041 against 0.0075 for 40 tet iterations (same time);
+spot_tet 0.0090 -> 0.0040, the 12^3 cube 0.0051 -> 0.0017.
 """
 from __future__ import annotations
 
@@ -100,17 +108,24 @@ class BarrierVolumeEnergy:
         Source boundary face areas (any common scale).
     face_weight : float
         ``lambda``.
+    star_weight, tet_weight : float
+        With ``star_weight > 0`` the energy is ``tet_weight * E + star_weight * E_star``, where
+        ``E_star = sum_v (a_v / 4) log(b_v / a_v)^2`` over the vertex stars: ``a_v`` and ``b_v`` are the
+        volume shares of the tets around ``v`` in the source and in the image (each sums to 4), the
+        quantities of the total volume distortion (6.1), ``D = sum_v |a_v - b_v| / 4``.
     executor : concurrent.futures.Executor, optional
         Runs the chunks of :data:`CHUNK_TETS` tets in parallel; serial without one.
 
     Notes
     -----
     With ``v`` the tet volumes, ``V = sum v``, ``l = log(v / V / w)``: ``dE/dv = 2 w l / v - sum(2 w l) / V``
-    (the total changes with the gliding boundary), and likewise for the cone volumes.
+    (the total changes with the gliding boundary), and likewise for the cone volumes. For the star term,
+    with ``c_v = dE_star / db_v = 2 (a_v / 4) log(b_v / a_v) / b_v`` and ``N_v = V b_v``:
+    ``dE_star / dv_tau = sum_{v in tau} c_v / V - sum_v c_v N_v / V^2``.
     """
 
     def __init__(self, T, faces, boundary, vol_share, face_share, *, face_weight: float = FACE_WEIGHT,
-                 executor=None):
+                 star_weight: float = 0.0, tet_weight: float = 1.0, executor=None):
         TT = np.ascontiguousarray(np.asarray(T, dtype=np.int64).T)
         k = TT.shape[1]
         n_chunks = max(1, int(round(k / CHUNK_TETS))) if executor is not None else 1
@@ -123,6 +138,12 @@ class BarrierVolumeEnergy:
         self.w = np.asarray(vol_share, dtype=np.float64) / np.sum(vol_share)
         self.c = np.asarray(face_share, dtype=np.float64) / np.sum(face_share)
         self.face_weight = float(face_weight)
+        self.star_weight = float(star_weight)
+        self.tet_weight = float(tet_weight)
+        if self.star_weight > 0:
+            self._TT = TT
+            self._all_rows = TT.ravel()
+            self._a = np.bincount(self._all_rows, weights=np.tile(self.w, 4), minlength=self.boundary.size)
         self.executor = executor if len(self._chunks) > 1 else None
         self.evaluations = 0
 
@@ -151,9 +172,18 @@ class BarrierVolumeEnergy:
         total, cone = vol.sum(), det.sum()
         lr = np.log(vol / total / w)
         lf = np.log(det / cone / c)
-        E = float(w @ (lr * lr) + lam * (c @ (lf * lf)))
-        dv = (2.0 * w * lr / vol - (2.0 * w * lr).sum() / total) / 6.0
-        df = lam * (2.0 * c * lf / det - (2.0 * c * lf).sum() / cone) / 6.0
+        mu = self.tet_weight
+        E = mu * float(w @ (lr * lr) + lam * (c @ (lf * lf)))
+        dv = mu * (2.0 * w * lr / vol - (2.0 * w * lr).sum() / total) / 6.0
+        df = mu * lam * (2.0 * c * lf / det - (2.0 * c * lf).sum() / cone) / 6.0
+        if self.star_weight > 0:
+            a = self._a
+            Nf = np.bincount(self._all_rows, weights=np.tile(vol, 4), minlength=n)
+            b = Nf / total
+            ls = np.log(b / a)
+            E += self.star_weight * float(0.25 * a @ (ls * ls))
+            cs = 0.5 * a * ls / b
+            dv += self.star_weight * (cs[self._TT].sum(axis=0) / total - (cs @ Nf) / total ** 2) / 6.0
         grads = self._map(lambda part, chunk, rows: _tet_gradient(n, rows, part[1], dv[chunk[1]]),
                           parts, self._chunks, self._rows)
         G = grads[0] if len(grads) == 1 else np.sum(grads, axis=0)
@@ -259,9 +289,14 @@ def preconditioned_lbfgs(fun, x: np.ndarray, precond, *, iterations: int, memory
     return x, info
 
 
+#: Weight of the tet term in the star phase of :func:`refine_ball_lbfgs` (the star term has weight 1).
+STAR_TET_WEIGHT = 0.1
+
+
 def refine_ball_lbfgs(U: np.ndarray, T: np.ndarray, boundary: np.ndarray, faces: np.ndarray,
                       vol_share: np.ndarray, face_share: np.ndarray, precond, *, iterations: int = 40,
-                      memory: int = 10, rel_tolerance: float = 1e-6, face_weight: float = FACE_WEIGHT):
+                      star_iterations: int = 0, memory: int = 10, rel_tolerance: float = 1e-6,
+                      face_weight: float = FACE_WEIGHT):
     """Lower the volume distortion of a bijective ball map (module docstring).
 
     Parameters
@@ -273,7 +308,13 @@ def refine_ball_lbfgs(U: np.ndarray, T: np.ndarray, boundary: np.ndarray, faces:
     precond : callable
         ``K^-1`` of the metric on (n, 3) arrays (:meth:`meshparam.solvers.DirichletSolver.preconditioner`
         of the shifted Laplacian).
-    iterations, memory, rel_tolerance
+    iterations : int
+        L-BFGS iterations on the tet energy.
+    star_iterations : int
+        Then L-BFGS iterations on the vertex-star energy (``star_weight=1``, ``tet_weight=``
+        :data:`STAR_TET_WEIGHT` in :class:`BarrierVolumeEnergy`), in the same metric: the tet term
+        evens out single tets, the star term the volume distribution that (6.1) measures.
+    memory, rel_tolerance
         As in :func:`preconditioned_lbfgs`.
 
     Returns
@@ -281,7 +322,8 @@ def refine_ball_lbfgs(U: np.ndarray, T: np.ndarray, boundary: np.ndarray, faces:
     U : (n, 3) float array
         The refined map, still bijective, boundary rows on the sphere.
     info : dict
-        The L-BFGS figures, ``evaluations`` of the energy and ``seconds``.
+        The L-BFGS figures, ``evaluations`` of the energy and ``seconds``; with a star phase, its
+        figures under ``"star"``.
     """
     t0 = time.perf_counter()
     n = U.shape[0]
@@ -290,16 +332,27 @@ def refine_ball_lbfgs(U: np.ndarray, T: np.ndarray, boundary: np.ndarray, faces:
         return np.asarray(precond(v.reshape(n, 3)), dtype=np.float64).ravel()
 
     workers = min(os.cpu_count() or 1, 8)
+    x = np.array(U, dtype=np.float64).ravel()
     # the many small BLAS calls of the loop (dot products, triangular solves) run faster on one thread;
     # the energy's chunks use the cores instead
     with serial_blas(), ThreadPoolExecutor(max_workers=workers) as pool:
+        executor = pool if workers > 1 else None
         energy = BarrierVolumeEnergy(T, faces, boundary, vol_share, face_share, face_weight=face_weight,
-                                     executor=pool if workers > 1 else None)
-        x, info = preconditioned_lbfgs(energy, np.array(U, dtype=np.float64).ravel(), metric,
-                                       iterations=iterations, memory=memory, rel_tolerance=rel_tolerance)
+                                     executor=executor)
+        info = {"iterations": 0, "energy_before": None, "energy_after": None, "stopped": "not run"}
+        if iterations > 0:
+            x, info = preconditioned_lbfgs(energy, x, metric, iterations=iterations, memory=memory,
+                                           rel_tolerance=rel_tolerance)
+        info["evaluations"] = energy.evaluations
+        if star_iterations > 0:
+            star = BarrierVolumeEnergy(T, faces, boundary, vol_share, face_share, face_weight=face_weight,
+                                       star_weight=1.0, tet_weight=STAR_TET_WEIGHT, executor=executor)
+            x, info["star"] = preconditioned_lbfgs(star, x, metric, iterations=star_iterations, memory=memory,
+                                                   rel_tolerance=rel_tolerance)
+            info["star"]["evaluations"] = star.evaluations
     X, _ = energy.positions(x)
-    info["evaluations"] = energy.evaluations
     info["seconds"] = time.perf_counter() - t0
-    log.info("L-BFGS: energy %.4g -> %.4g in %d iterations (%d evaluations), %.2f s", info["energy_before"],
-             info["energy_after"], info["iterations"], energy.evaluations, info["seconds"])
+    log.info("L-BFGS: energy %s -> %s in %d iterations (%d evaluations), star phase %s, %.2f s",
+             info["energy_before"], info["energy_after"], info["iterations"], info["evaluations"],
+             info.get("star", {}).get("iterations"), info["seconds"])
     return X, info
