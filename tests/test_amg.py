@@ -65,6 +65,7 @@ def test_large_solids_use_amg_and_skip_the_gauss_newton_stage(monkeypatch):
     # the large path, exercised on a small solid by lowering the threshold: line-searched iterations of
     # (4.20) with AMG-preconditioned CG and the untangling, for every method but the paper's
     monkeypatch.setattr(ball, "LARGE_VERTICES", 100)
+    monkeypatch.setattr(ball, "LBFGS_LARGE_VERTICES", 100)
     V, T = ball_grid(6)
     E = V * np.array([1.0, 1.4, 1.8]) + 0.1 * np.sin(2 * V)
     paper = ball.ball_volume_preserving_map(E, T, method="paper", return_result=True).metrics
@@ -75,3 +76,17 @@ def test_large_solids_use_amg_and_skip_the_gauss_newton_stage(monkeypatch):
         assert res.info["lbfgs"] is None
         assert inverted_tets(res.U, T) == 0
         assert res.metrics["total_volume_distortion"] <= paper["total_volume_distortion"] * 1.05
+
+
+def test_mid_size_solids_get_the_lbfgs_with_an_amg_metric(monkeypatch):
+    # between AMG_METRIC_VERTICES and LBFGS_LARGE_VERTICES the refined map keeps its L-BFGS, with AMG
+    # for the harmonic map and an AMG V-cycle as the metric (lowered thresholds on a small solid)
+    monkeypatch.setattr(ball, "AMG_METRIC_VERTICES", 100)
+    V, T = ball_grid(6)
+    E = V * np.array([1.0, 1.4, 1.8]) + 0.1 * np.sin(2 * V)
+    paper = ball.ball_volume_preserving_map(E, T, method="paper", return_result=True).metrics
+    res = ball.ball_volume_preserving_map(E, T, return_result=True)
+    assert res.info["volume_solver"] == "AMGDirichletSolver"
+    assert res.info["lbfgs"]["iterations"] > 0 and res.info["lbfgs"]["star"]["iterations"] > 0
+    assert inverted_tets(res.U, T) == 0
+    assert res.metrics["total_volume_distortion"] < 0.5 * paper["total_volume_distortion"]

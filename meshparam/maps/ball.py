@@ -34,13 +34,22 @@ GRAPH_REGULARIZATION = 1e-6
 #: only to 0.0027.
 GN_REL_TOLERANCE = 0.1
 
-#: Above this many vertices the 3n x 3n Gauss-Newton factorization outgrows the memory target
-#: (measured: 0.8 GB at 19.7K vertices, 1.45 GB and 33 s at 32.8K, growing like n^(4/3) in memory):
-#: every method but the paper's then runs :data:`LARGE_ITERATIONS` line-searched iterations of (4.20) and the
-#: untangling only, and ``solver="auto"`` solves them with AMG-preconditioned CG (:mod:`meshparam.amg`,
-#: pyamg) instead of a Cholesky factor that would need 2.6 GB at 1M tets.
+#: Above this many vertices ``"newton"``'s 3n x 3n Gauss-Newton factorization outgrows the memory target
+#: (measured: 0.8 GB at 19.7K vertices, 1.45 GB and 33 s at 32.8K, growing like n^(4/3) in memory), and
+#: above :data:`LBFGS_LARGE_VERTICES` the L-BFGS of ``"refined"`` and ``"fast"`` outgrows the time target
+#: (a 384K-tet cube, 68.9K vertices: 22.8 s; at 1M tets, 175K vertices, it also stalls against its barrier:
+#: D = 0.032 after 40 iterations from the harmonic map). Above them every method but the paper's runs
+#: :data:`LARGE_ITERATIONS` line-searched iterations of (4.20) and the untangling only, and ``solver="auto"``
+#: solves them with AMG-preconditioned CG (:mod:`meshparam.amg`, pyamg) instead of a Cholesky factor that
+#: would need 2.6 GB at 1M tets.
 LARGE_VERTICES = 40_000
+LBFGS_LARGE_VERTICES = 80_000
 LARGE_ITERATIONS = 10
+#: Above this many vertices (and up to :data:`LBFGS_LARGE_VERTICES`) ``solver="auto"`` gives the L-BFGS
+#: methods AMG for the harmonic map and one AMG V-cycle as the L-BFGS metric: on the 105K-tet cube (19.7K
+#: vertices) 2.06-2.12 s and D 0.0038-0.0039 against 2.75-2.89 s and D 0.0041 with the Cholesky factor; on
+#: solids of 2-6K vertices the factor is as good and up to 2.8 s faster.
+AMG_METRIC_VERTICES = 15_000
 
 #: L-BFGS iterations of the refined and the fast method, as (least, most, work): see
 #: :func:`lbfgs_iteration_cap`. Measured on the 105K-tet deformed cube from the harmonic map (D = 0.171):
@@ -121,7 +130,9 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
         :mod:`meshparam.maps.volume_lbfgs` on a barrier energy of the log volume ratios of the tets,
         then (the last :data:`STAR_SHARE` of the iterations) of the vertex stars that (6.1) measures,
         the boundary gliding on the sphere; no step inverts a tet or folds a boundary face. ``"fast"``:
-        the same with fewer iterations. ``"newton"``: three line-searched iterations of (4.20), then the
+        the same with fewer iterations. Above :data:`LBFGS_LARGE_VERTICES` vertices both run ten
+        line-searched iterations of (4.20) and the untangling instead. ``"newton"``: three line-searched
+        iterations of (4.20), then the
         Gauss-Newton refinement of :mod:`meshparam.maps.volume_newton` (the lowest distortion, at
         several times the cost; above :data:`LARGE_VERTICES` vertices it runs ten line-searched
         iterations of (4.20) and the untangling instead).
@@ -142,8 +153,9 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
     solver, backend, validate, name, return_result
         As in :func:`meshparam.spherical_conformal_map`; ``backend`` also serves the boundary map.
         ``solver`` may also be ``"amg"``: the volume solves by AMG-preconditioned conjugate
-        gradients (:mod:`meshparam.amg`), which ``"auto"`` picks above :data:`LARGE_VERTICES`
-        vertices, where the refined method also leaves out its Gauss-Newton stage.
+        gradients (:mod:`meshparam.amg`) and an AMG V-cycle as the L-BFGS metric, which ``"auto"``
+        picks above :data:`AMG_METRIC_VERTICES` vertices for ``"refined"`` and ``"fast"`` and above
+        :data:`LARGE_VERTICES` for the others.
 
     Returns
     -------
@@ -175,9 +187,7 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
             T_work = T_work[:, [0, 1, 3, 2]]
         Fb = boundary_faces(T_work)
     n = V.shape[0]
-    large = n > LARGE_VERTICES
-    # above LARGE_VERTICES the L-BFGS metric would be an AMG V-cycle, too weak a preconditioner (1M tets:
-    # D = 0.033 after 40 iterations, 39 s, against 0.0072 in 22 s for the line-searched iterations)
+    large = n > (LBFGS_LARGE_VERTICES if method in ("refined", "fast") else LARGE_VERTICES)
     lbfgs = method in ("refined", "fast") and not large
     Vn = normalize_solid(V, T_work)
     vs = np.abs(tet_volumes(Vn, T_work))
@@ -211,7 +221,7 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
     be = pick_backend(backend, T_work.shape[0] * (1 + cap))
     pattern = TetLaplacianPattern(T_work, n)
     graph = pattern.assemble_data(np.ones((T_work.shape[0], 6)))
-    if solver == "amg" or (solver == "auto" and large and amg_available()):
+    if solver == "amg" or (solver == "auto" and amg_available() and (large or (lbfgs and n > AMG_METRIC_VERTICES))):
         dsolver = AMGDirichletSolver(pattern)
     else:
         dsolver = DirichletSolver(pattern, solver=solver, ordering="metis" if n > 20_000 else "amd")
@@ -262,7 +272,8 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
         face_share = share * (4.0 * np.pi / 3.0 / share.sum())
         t = time.perf_counter()
         if large:
-            log.info("%s: %d vertices: Gauss-Newton refinement skipped (above %d)", name, n, LARGE_VERTICES)
+            log.info("%s: %d vertices: refinement skipped (above %d)", name, n,
+                     LBFGS_LARGE_VERTICES if method in ("refined", "fast") else LARGE_VERTICES)
         if not skip_gn:
             g, n_gn = refine_volume(g, T_work, vs, pattern, fixed, boundary_faces=Fb, max_iterations=gn_iterations,
                                     solver=gn_solver, volume_tolerance=2e-3, rel_tolerance=GN_REL_TOLERANCE,
