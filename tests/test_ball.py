@@ -141,6 +141,26 @@ def test_boundary_tangles_are_untangled_on_the_sphere():
     assert far.any() and np.array_equal(R[far], U[far])
 
 
+def test_untangling_stops_once_every_element_is_clear(monkeypatch):
+    from meshparam.maps import untangle
+
+    V, T = ball_grid(8)
+    Fb, boundary, vol, share = _boundary_setup(V, T)
+    Vn = normalize_solid(V, T)
+    U = Vn / np.linalg.norm(Vn[boundary], axis=1).max()
+    inner = np.flatnonzero(~boundary & (np.linalg.norm(U, axis=1) < 0.5))
+    U[inner[:5]] += 0.5 * np.random.default_rng(0).standard_normal((5, 3))
+    assert inverted_tets(U, T) > 0
+    R, info = untangle_ball_map(U, T, boundary, Fb, vol, share)
+    assert inverted_tets(R, T) == 0 and folded_faces(R, Fb).size == 0
+    # without the early stops the penalty is driven to zero, at many more iterations
+    monkeypatch.setattr(untangle, "CLEAR", np.inf)
+    monkeypatch.setattr(untangle, "STALL_ITERATIONS", 10**9)
+    R2, info2 = untangle_ball_map(U, T, boundary, Fb, vol, share)
+    assert inverted_tets(R2, T) == 0 and folded_faces(R2, Fb).size == 0
+    assert info["iterations"] < info2["iterations"]
+
+
 def test_polish_lowers_the_energy_and_keeps_the_map_bijective():
     V, T = ball_grid(4)
     Fb, boundary, vol, share = _boundary_setup(V, T)

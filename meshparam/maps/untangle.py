@@ -33,6 +33,15 @@ log = logging.getLogger(__name__)
 
 #: Share of its volume (or cone volume) that the penalty asks of every element near a defect.
 MARGIN = 0.05
+#: The minimisation stops once every element near the defects holds this fraction of its margin: the
+#: barrier refinement that follows does the rest. (Driving the penalty to exactly zero took 8670 L-BFGS
+#: iterations and 33 s on fTetWild's solid of spot.obj, ending at 2e-9.)
+CLEAR = 0.2
+#: ... or once the penalty gains less than :data:`STALL_GAIN` over :data:`STALL_ITERATIONS` iterations, when
+#: every element is positive (or when a wider region is still to come): the knight_1k solid's last round
+#: took 7172 iterations (29 s) to go from positive to a penalty of 4e-9.
+STALL_ITERATIONS = 200
+STALL_GAIN = 0.01
 
 
 def _cone_dets(U, F):
@@ -67,7 +76,7 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
         The untangled map (the input when there is nothing to do).
     info : dict
         ``inverted_before``, ``folded_before``, ``inverted_after``, ``folded_after``, ``rounds``,
-        ``free_vertices`` (last round), ``seconds``.
+        ``free_vertices`` (last round), ``iterations`` (L-BFGS, all rounds), ``seconds``.
     """
     from scipy.optimize import minimize
 
@@ -79,7 +88,7 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
     bad_t = tet_volumes(U, T) <= 0
     bad_f = _cone_dets(U, faces) <= 0
     info = {"inverted_before": int(bad_t.sum()), "folded_before": int(bad_f.sum()), "rounds": 0,
-            "free_vertices": 0}
+            "free_vertices": 0, "iterations": 0}
     if not (bad_t.any() or bad_f.any()):
         info.update(inverted_after=0, folded_after=0, seconds=time.perf_counter() - t0)
         return U, info
@@ -108,19 +117,40 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
         base = U[support]
         m = support.size
 
+        state = {"clear": False}
+
         def energy(x):
             Q, norm = retract(x.reshape(-1, 3), on_sphere)
             X = base.copy()
             X[free_local] = Q
             vol, tet_grads, det, face_grads = _element_volumes(X, Tl, Fl)
+            state["clear"] = bool((vol >= CLEAR * t_target).all() and (det >= CLEAR * f_target).all())
+            state["positive"] = bool((vol > 0).all() and (det > 0).all())
             s = np.maximum(0.0, t_target - vol) / t_scale
             sf = np.maximum(0.0, f_target - det) / f_scale
             g = _gradient(m, Tl, tet_grads, -2.0 * s / t_scale, Fl, face_grads, -2.0 * sf / f_scale)
             return float(s @ s + sf @ sf), pull_back(g[free_local], Q, on_sphere, norm).ravel()
 
-        res = minimize(energy, U[idx].ravel(), jac=True, method="L-BFGS-B",
+        history = []
+        last_chance = round_ == max_rounds - 1 or free.all()
+
+        def stop_when_clear(intermediate_result):
+            # the flags are those of the last evaluation, usually the accepted iterate: confirm on it
+            if state["clear"]:
+                energy(intermediate_result.x)
+                if state["clear"]:
+                    raise StopIteration
+            history.append(intermediate_result.fun)
+            if len(history) > STALL_ITERATIONS and \
+                    history[-1] > (1.0 - STALL_GAIN) * history[-1 - STALL_ITERATIONS]:
+                energy(intermediate_result.x)
+                if state["positive"] or not last_chance:
+                    raise StopIteration
+
+        res = minimize(energy, U[idx].ravel(), jac=True, method="L-BFGS-B", callback=stop_when_clear,
                        options={"maxiter": max_iterations, "maxfun": 2 * max_iterations, "gtol": 1e-16,
                                 "ftol": 1e-18})
+        info["iterations"] += int(res.nit)
         P = res.x.reshape(-1, 3)
         P[on_sphere] /= np.linalg.norm(P[on_sphere], axis=1, keepdims=True)
         trial = U.copy()
