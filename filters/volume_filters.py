@@ -109,10 +109,10 @@ def generate_ball_volume_preserving_parametrization(
     ----------
     method : {'refined', 'fast', 'newton', 'paper'}, default 'refined'
         ``'paper'``: Alg. 4.4 as published (10 iterations); ``'refined'``: the harmonic map untangled,
-        then a Laplacian-preconditioned L-BFGS on the log volume ratios with the boundary gliding on the
-        sphere (no inverted tet, no folded boundary face); ``'fast'``: the same with fewer iterations;
-        ``'newton'``: line-searched iterations, then a Gauss-Newton refinement (lowest distortion,
-        several times slower).
+        then a Laplacian-preconditioned L-BFGS on the log volume ratios of the tets, then of the vertex
+        stars that (6.1) measures, with the boundary gliding on the sphere (no inverted tet, no folded
+        boundary face); ``'fast'``: the same with fewer iterations; ``'newton'``: line-searched
+        iterations, then a Gauss-Newton refinement (several times slower).
     max_iterations : int, default 0
         Cap on the iterations of (4.20); 0 means the method's own (10 for ``'paper'``, 3 for ``'newton'``,
         none for ``'refined'`` and ``'fast'`` unless the harmonic map inverts tets).

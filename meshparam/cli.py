@@ -194,10 +194,10 @@ def build_parser() -> argparse.ArgumentParser:
     ball.add_argument("output", metavar="OUT", help=f"output tet mesh ({tet_formats}); must not be IN")
     ball.add_argument("--method", choices=BALL_METHODS, default="refined",
                       help="refined (default; the harmonic map untangled, then a Laplacian-preconditioned "
-                           "L-BFGS on the log volume ratios with the boundary gliding on the sphere: no inverted "
-                           "tet, no folded boundary face), fast (the same, fewer iterations), newton (Gauss-Newton "
-                           "steps instead: the lowest distortion, several times slower) or paper (Alg. 4.4 as "
-                           "published)")
+                           "L-BFGS on the log volume ratios of the tets, then of the vertex stars that (6.1) "
+                           "measures, with the boundary gliding on the sphere: no inverted tet, no folded boundary "
+                           "face), fast (the same, fewer iterations), newton (Gauss-Newton steps instead, several "
+                           "times slower) or paper (Alg. 4.4 as published)")
     _add_solver_options(ball)
     ball.add_argument("--report", metavar="R.json",
                       help="write a JSON report (sizes, seconds per stage, iterations, volume distortion, "

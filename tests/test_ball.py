@@ -70,7 +70,7 @@ def test_spot_tet_published_inverts_refined_does_not():
     # L-BFGS gets more than its usual iterations
     from meshparam.maps.ball import WIDE_TANGLE_SHARE, lbfgs_iteration_cap
 
-    assert refined.info["untangling"]["free_vertices"] > WIDE_TANGLE_SHARE * len(V)
+    assert refined.info["untangling"]["freed_vertices"] > WIDE_TANGLE_SHARE * len(V)
     lb = refined.info["lbfgs"]
     assert lb["iterations"] + lb["star"]["iterations"] > lbfgs_iteration_cap("refined", len(T))
 
@@ -137,8 +137,8 @@ def test_boundary_tangles_are_untangled_on_the_sphere():
     assert inverted_tets(R, T) == 0 and folded_faces(R, Fb).size == 0
     assert info["inverted_before"] > 0 and info["inverted_after"] == info["folded_after"] == 0
     np.testing.assert_allclose(np.linalg.norm(R[boundary], axis=1), 1.0, atol=1e-12)
-    far = np.linalg.norm(V - V[i], axis=1) > 1.2  # beyond the freed rings: untouched
-    assert far.any() and np.array_equal(R[far], U[far])
+    moved = (R != U).any(axis=1)  # only the freed rings around the defects move
+    assert 0 < moved.sum() <= info["freed_vertices"] < 0.5 * len(V)
 
 
 def test_untangling_stops_once_every_element_is_clear(monkeypatch):
@@ -190,3 +190,24 @@ def test_invalid_solid_rejected():
     with pytest.raises(MeshValidationError) as info:
         ball_volume_preserving_map(V, T, name="two_cubes")
     assert info.value.defect == "components" and "two_cubes" in str(info.value)
+
+
+def test_untangling_volume_gradients_match_finite_differences():
+    from meshparam.maps.untangle import _element_volumes, _gradient
+
+    V, T = ball_grid(3)
+    F = boundary_faces(T)
+    rng = np.random.default_rng(0)
+    X = V + 0.05 * rng.standard_normal(V.shape)
+    cv, cf = rng.random(len(T)), rng.random(len(F))
+
+    def E(X):
+        vol, _, det, _ = _element_volumes(X, T, F)
+        return cv @ vol ** 2 + cf @ det ** 2
+
+    vol, tg, det, fg = _element_volumes(X, T, F)
+    np.testing.assert_allclose(vol, tet_volumes(X, T), atol=1e-14)
+    g = _gradient(len(X), T, tg, 2 * cv * vol, F, fg, 2 * cf * det)
+    D = rng.standard_normal(X.shape)
+    h = 1e-6
+    assert abs((E(X + h * D) - E(X - h * D)) / (2 * h) - (g * D).sum()) < 1e-8

@@ -159,3 +159,23 @@ def test_blas_thread_limits_nest_and_restore():
             assert [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"] == before
         assert all(i["num_threads"] == 1 for i in threadpool_info() if i["user_api"] == "blas")
     assert [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"] == before
+
+
+def test_local_damping_keeps_the_map_bijective_and_the_rest_of_the_step():
+    from meshparam.maps.volume_lbfgs import _local_damping, retract
+
+    Vn, T, Fb, boundary, vol, area = _setup()
+    U = _squeezed(Vn, boundary)
+    rng = np.random.default_rng(4)
+    step = np.zeros_like(U)
+    inner = np.flatnonzero(~boundary)
+    step[inner[:3]] = 0.5 * rng.standard_normal((3, 3))  # throws three interior vertices about
+    step[inner[3:]] = 1e-4 * rng.standard_normal((len(inner) - 3, 3))  # and nudges the others
+    X, _ = retract(U + step, boundary)
+    assert inverted_tets(X, T) > 0
+    damped = _local_damping(T, Fb, boundary)(U.ravel(), step.ravel()).reshape(U.shape)
+    X, _ = retract(U + damped, boundary)
+    assert inverted_tets(X, T) == 0 and folded_faces(X, Fb).size == 0
+    # only vertices of tets that would invert are damped
+    kept = (damped == step).all(axis=1)
+    assert kept.sum() > 0.8 * len(U) and not kept[inner[:3]].all()

@@ -67,6 +67,14 @@ WIDE_TANGLE_SHARE = 0.1
 #: iterations, 0.0093 after 500 (Alg. 4.4: 0.0533); on the david, fandisk and max_planck solids (10-45 %
 #: freed) 600 iterations change D by at most 0.0005.
 WIDE_TANGLE_ITERATIONS = 3
+#: Where the untangling freed more than this share of the vertices, the barrier descent runs before the
+#: L-BFGS (as where nearly every vertex is on the boundary), and the L-BFGS damps its steps locally at the
+#: tets they would invert instead of only halving them (not where nearly every vertex is on the boundary:
+#: the octopus, D 0.24 without, 0.27 with). fTetWild's solid of brain_25k (93 % freed): D 0.214 with
+#: neither, 0.154 with the descent, 0.086 with the damping, 0.084 with both (Alg. 4.4: 0.233); knight_1k
+#: (100 %): 0.233, 0.031, -, 0.028 (Alg. 4.4: 0.444). On bunny, spot and david (10-31 % freed) the damping
+#: gained nothing for 1-3 s more.
+VERY_WIDE_TANGLE_SHARE = 0.5
 #: Share of the L-BFGS iterations spent on the vertex-star energy (the quantity of (6.1)) after those on
 #: the tet energy (:func:`meshparam.maps.volume_lbfgs.refine_ball_lbfgs`).
 STAR_SHARE = 0.25
@@ -262,7 +270,7 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
     timings["vsem"] = time.perf_counter() - t
     n_gn = 0
     untangled = None
-    wide = False
+    wide = very_wide = False
     lbfgs_info = None
     gn_solver = "auto" if solver == "amg" else solver
     skip_gn = large or lbfgs
@@ -282,12 +290,14 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
         if inverted_tet_mask(g, T_work).any() or folded_faces(g, Fb).size:
             t = time.perf_counter()
             g, untangled = untangle_ball_map(g, T_work, fixed, Fb, vol_share, face_share)
-            wide = untangled["free_vertices"] > WIDE_TANGLE_SHARE * n and not large
-            if wide and (not lbfgs or n - bverts.size < 0.05 * n):
+            wide = untangled["freed_vertices"] > WIDE_TANGLE_SHARE * n and not large
+            very_wide = untangled["freed_vertices"] > VERY_WIDE_TANGLE_SHARE * n and not large
+            if wide and (not lbfgs or n - bverts.size < 0.05 * n or very_wide):
                 # a tangle this wide (limbs with no interior vertex) leaves near-flat tets everywhere,
                 # which stall the damped Gauss-Newton steps: a barrier descent first. The L-BFGS needs it
                 # only where nearly every vertex is on the boundary (octopus_low_tet, 8 of 452 inside:
                 # D = 0.38 with it, 0.77 without; spot_tet, 28 % inside: 0.0100 with it, 0.0096 without)
+                # or where the tangle was very wide (VERY_WIDE_TANGLE_SHARE)
                 g, untangled["polish"] = polish_ball_map(g, T_work, fixed, Fb, vol_share, face_share,
                                                          iterations=int(min(3000, max(200, 3e6 / len(T_work)))))
             timings["untangle"] = time.perf_counter() - t
@@ -307,7 +317,8 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
                 lbfgs_iteration_cap(method, len(T_work)) * (WIDE_TANGLE_ITERATIONS if wide and method == "refined" else 1))
             star_its = int(round(STAR_SHARE * its))
             g, lbfgs_info = refine_ball_lbfgs(g, T_work, fixed, Fb, vol_share, face_share, precond,
-                                              iterations=its - star_its, star_iterations=star_its)
+                                              iterations=its - star_its, star_iterations=star_its,
+                                              local_damping=very_wide and n - bverts.size >= 0.05 * n)
             history.append(scaled_stretch_energy(vs, T_work, g))
             timings["lbfgs"] = time.perf_counter() - t
         left = int(inverted_tet_mask(g, T_work).sum())

@@ -26,6 +26,7 @@ import time
 
 import numpy as np
 
+from ..geometry import cross_columns, dot_columns, element_columns
 from ..tetlaplacian import tet_volumes
 from .volume_lbfgs import BarrierVolumeEnergy, preconditioned_lbfgs, pull_back, retract
 
@@ -42,6 +43,12 @@ CLEAR = 0.2
 #: took 7172 iterations (29 s) to go from positive to a penalty of 4e-9.
 STALL_ITERATIONS = 200
 STALL_GAIN = 0.01
+#: ... or :data:`POSITIVE_ITERATIONS` iterations after every element turned positive (the barrier refinement
+#: needs a bijective start, not a margin), and a round that is not the last stops after
+#: :data:`ROUND_ITERATIONS` (the knight_1k solid's first round: 6029 iterations, 24 s, one tet still
+#: inverted, which the next, wider round untangled in 400).
+POSITIVE_ITERATIONS = 100
+ROUND_ITERATIONS = 1000
 
 
 def _cone_dets(U, F):
@@ -76,10 +83,9 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
         The untangled map (the input when there is nothing to do).
     info : dict
         ``inverted_before``, ``folded_before``, ``inverted_after``, ``folded_after``, ``rounds``,
-        ``free_vertices`` (last round), ``iterations`` (L-BFGS, all rounds), ``seconds``.
+        ``free_vertices`` (last round), ``freed_vertices`` (in any round), ``iterations`` (L-BFGS, all
+        rounds), ``seconds``.
     """
-    from scipy.optimize import minimize
-
     t0 = time.perf_counter()
     U = np.array(U, dtype=np.float64)
     T = np.asarray(T, dtype=np.int64)
@@ -88,7 +94,7 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
     bad_t = tet_volumes(U, T) <= 0
     bad_f = _cone_dets(U, faces) <= 0
     info = {"inverted_before": int(bad_t.sum()), "folded_before": int(bad_f.sum()), "rounds": 0,
-            "free_vertices": 0, "iterations": 0}
+            "free_vertices": 0, "freed_vertices": 0, "iterations": 0}
     if not (bad_t.any() or bad_f.any()):
         info.update(inverted_after=0, folded_after=0, seconds=time.perf_counter() - t0)
         return U, info
@@ -96,12 +102,15 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
     seeds = np.zeros(n, dtype=bool)
     seeds[T[bad_t].ravel()] = True
     seeds[faces[bad_f].ravel()] = True
+    freed = np.zeros(n, dtype=bool)
     t_scale = float(vol_src.mean())
     f_scale = float(face_share.mean())
     for round_ in range(max_rounds):
         free = _grow(seeds, T, rings * 2 ** round_)
         info["rounds"] = round_ + 1
         info["free_vertices"] = int(free.sum())
+        freed |= free
+        info["freed_vertices"] = int(freed.sum())
         tets = np.flatnonzero(free[T].any(axis=1))
         tris = np.flatnonzero(free[faces].any(axis=1))
         # local numbering of the vertices the penalty sees; the fixed ones are constants
@@ -134,24 +143,25 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
         history = []
         last_chance = round_ == max_rounds - 1 or free.all()
 
-        def stop_when_clear(intermediate_result):
-            # the flags are those of the last evaluation, usually the accepted iterate: confirm on it
+        def stop(it, x, E):
+            # the flags are those of the last evaluation: the accepted iterate
             if state["clear"]:
-                energy(intermediate_result.x)
-                if state["clear"]:
-                    raise StopIteration
-            history.append(intermediate_result.fun)
-            if len(history) > STALL_ITERATIONS and \
-                    history[-1] > (1.0 - STALL_GAIN) * history[-1 - STALL_ITERATIONS]:
-                energy(intermediate_result.x)
-                if state["positive"] or not last_chance:
-                    raise StopIteration
+                return True
+            if state["positive"]:
+                state["since_positive"] = state.get("since_positive", 0) + 1
+                if state["since_positive"] > POSITIVE_ITERATIONS:
+                    return True
+            if not last_chance and it >= ROUND_ITERATIONS:
+                return True  # the next round frees a wider region
+            history.append(E)
+            return bool(len(history) > STALL_ITERATIONS and history[-1] > (1.0 - STALL_GAIN) *
+                        history[-1 - STALL_ITERATIONS] and (state["positive"] or not last_chance))
 
-        res = minimize(energy, U[idx].ravel(), jac=True, method="L-BFGS-B", callback=stop_when_clear,
-                       options={"maxiter": max_iterations, "maxfun": 2 * max_iterations, "gtol": 1e-16,
-                                "ftol": 1e-18})
-        info["iterations"] += int(res.nit)
-        P = res.x.reshape(-1, 3)
+        x, res = preconditioned_lbfgs(energy, U[idx].ravel(), _free_metric(Tl, free_local, m),
+                                      iterations=max_iterations, rel_tolerance=1e-12, callback=stop)
+        info["iterations"] += int(res["iterations"])
+        res = {"x": x, "fun": res["energy_after"], "nit": res["iterations"]}
+        P = res["x"].reshape(-1, 3)
         P[on_sphere] /= np.linalg.norm(P[on_sphere], axis=1, keepdims=True)
         trial = U.copy()
         trial[idx] = P
@@ -161,7 +171,7 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
         trial_f[tris] = _cone_dets(trial, faces[tris]) <= 0
         left_t, left_f = int(trial_t.sum()), int(trial_f.sum())
         log.info("untangling round %d: %d free vertices, penalty %.3g after %d iterations, %d inverted tets and "
-                 "%d folded boundary faces left", round_ + 1, idx.size, res.fun, res.nit, left_t, left_f)
+                 "%d folded boundary faces left", round_ + 1, idx.size, res["fun"], res["nit"], left_t, left_f)
         if left_t + left_f < int(bad_t.sum() + bad_f.sum()):
             U, bad_t, bad_f = trial, trial_t, trial_f
         if left_t == 0 and left_f == 0:
@@ -177,31 +187,58 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
     return U, info
 
 
+def _free_metric(Tl, free_local, m):
+    """``v -> K^-1 v`` on the free vertices' flat (3 f,) vectors: ``K`` their block of the tets' graph
+    Laplacian, its diagonal raised by 1 % (definite also where no vertex is fixed)."""
+    import scipy.sparse as sp
+
+    from ..solvers import cholmod_analyze, resolve_solver
+
+    pairs = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
+    E = Tl[:, pairs].reshape(-1, 2)
+    A = sp.coo_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(m, m)).tocsr()
+    A = A + A.T
+    L = (sp.diags(np.asarray(A.sum(axis=1)).ravel()) - A).tocsr()
+    K = L[free_local][:, free_local].tocsc()
+    K = (K + sp.diags(0.01 * K.diagonal())).tocsc()
+    f = len(free_local)
+    if resolve_solver("auto") == "cholmod":
+        factor = cholmod_analyze(K)
+        factor.cholesky_inplace(K)
+        solve = factor
+    else:
+        import scipy.sparse.linalg as spla
+
+        solve = spla.splu(K).solve
+    return lambda v: np.asarray(solve(v.reshape(f, 3)), dtype=np.float64).ravel()
+
+
 def _element_volumes(X, T, F):
-    """Signed tet volumes and boundary cone volumes ``det(a, b, c) / 6``, with their corner gradients."""
-    p = [X[T[:, a]] for a in range(4)]
-    d1, d2, d3 = p[1] - p[0], p[2] - p[0], p[3] - p[0]
-    N1, N2, N3 = np.cross(d3, d2), np.cross(d1, d3), np.cross(d2, d1)
-    vol = -np.einsum("ij,ij->i", d1, N1) / 6.0
-    a, b, c = X[F[:, 0]], X[F[:, 1]], X[F[:, 2]]
-    bc, ca, ab = np.cross(b, c), np.cross(c, a), np.cross(a, b)
-    det = np.einsum("ij,ij->i", a, bc) / 6.0
-    return vol, ((N1 + N2 + N3) / 6.0, -N1 / 6.0, -N2 / 6.0, -N3 / 6.0), det, (bc / 6.0, ca / 6.0, ab / 6.0)
+    """Signed tet volumes and boundary cone volumes ``det(a, b, c) / 6``, with their corner gradients.
+
+    The gradients are triples of (k,) columns (:mod:`meshparam.geometry`), one triple per corner.
+    """
+    p = element_columns(X, np.ascontiguousarray(T.T))
+    d1, d2, d3 = ([p[c][a] - p[0][a] for a in range(3)] for c in (1, 2, 3))
+    N1, N2, N3 = cross_columns(d3, d2), cross_columns(d1, d3), cross_columns(d2, d1)
+    vol = -dot_columns(d1, N1) / 6.0
+    g0 = [(N1[a] + N2[a] + N3[a]) / 6.0 for a in range(3)]
+    tet_grads = (g0, [-v / 6.0 for v in N1], [-v / 6.0 for v in N2], [-v / 6.0 for v in N3])
+    q = element_columns(X, np.ascontiguousarray(F.T))
+    bc, ca, ab = cross_columns(q[1], q[2]), cross_columns(q[2], q[0]), cross_columns(q[0], q[1])
+    det = dot_columns(q[0], bc) / 6.0
+    face_grads = tuple([v / 6.0 for v in h] for h in (bc, ca, ab))
+    return vol, tet_grads, det, face_grads
 
 
 def _gradient(m, T, tet_grads, d_vol, F, face_grads, d_det):
     """``sum d_vol * dvol/dx + sum d_det * ddet/dx`` gathered onto the ``m`` vertices."""
-    g = np.zeros((m, 3))
-    for corner, grad in enumerate(tet_grads):
-        _scatter(g, T[:, corner], grad * d_vol[:, None])
-    for corner, grad in enumerate(face_grads):
-        _scatter(g, F[:, corner], grad * d_det[:, None])
+    g = np.empty((m, 3))
+    rows = np.concatenate([T.T.ravel(), F.T.ravel()])
+    for a in range(3):
+        w = np.concatenate([grad[a] * d_vol for grad in tet_grads] + [grad[a] * d_det for grad in face_grads])
+        g[:, a] = np.bincount(rows, weights=w, minlength=m)
     return g
-
-
-def _scatter(g, rows, values):
-    for axis in range(3):
-        g[:, axis] += np.bincount(rows, weights=values[:, axis], minlength=g.shape[0])
 
 
 def _grow(seeds, T, rings):

@@ -194,7 +194,7 @@ class BarrierVolumeEnergy:
 
 
 def preconditioned_lbfgs(fun, x: np.ndarray, precond, *, iterations: int, memory: int = 10,
-                         rel_tolerance: float = 1e-6, first_step: float = 1e-2, callback=None):
+                         rel_tolerance: float = 1e-6, first_step: float = 1e-2, damp=None, callback=None):
     """Minimise ``fun`` from the admissible ``x`` by L-BFGS in the metric ``precond`` (an SPD inverse).
 
     Parameters
@@ -211,8 +211,11 @@ def preconditioned_lbfgs(fun, x: np.ndarray, precond, *, iterations: int, memory
         Stop when an iteration lowers ``E`` by less than this share of it.
     first_step : float
         Largest coordinate move of the first (unscaled) step.
+    damp : callable, optional
+        ``damp(x, step) -> step``: shortens a trial step locally, where ``x + step`` would not be
+        admissible, before the line search tests it (the pair then holds the damped step).
     callback : callable, optional
-        ``callback(iteration, x, E)`` after each iteration.
+        ``callback(iteration, x, E)`` after each iteration; a true return value stops the iterations.
 
     Returns
     -------
@@ -256,9 +259,17 @@ def preconditioned_lbfgs(fun, x: np.ndarray, precond, *, iterations: int, memory
             slope = d @ g
         t = 1.0
         while t > 1e-10:
-            xn = x + t * d
+            step = t * d
+            decrease = t * slope
+            if damp is not None:
+                step = damp(x, step)
+                decrease = step @ g
+                if not decrease < 0:
+                    t *= 0.5
+                    continue
+            xn = x + step
             En, gn = fun(xn)
-            if np.isfinite(En) and En <= E + ARMIJO * t * slope:
+            if np.isfinite(En) and En <= E + ARMIJO * decrease:
                 break
             t *= 0.5
         else:
@@ -280,13 +291,35 @@ def preconditioned_lbfgs(fun, x: np.ndarray, precond, *, iterations: int, memory
         gain = (E - En) / max(abs(E), 1e-300)
         x, E, g, Kg = xn, En, gn, Kgn
         info["iterations"] = it + 1
-        if callback is not None:
-            callback(it + 1, x, E)
+        if callback is not None and callback(it + 1, x, E):
+            info["stopped"] = "callback"
+            break
         if gain < rel_tolerance:
             info["stopped"] = "converged"
             break
     info["energy_after"] = E
     return x, info
+
+
+def _local_damping(T, faces, boundary):
+    """``damp(x, step)`` for :func:`preconditioned_lbfgs`: the step shortened where it inverts tets or folds faces."""
+    from ..bijectivity import face_dets
+    from ..tetlaplacian import tet_volumes
+    from .gauss_newton import damp_until_valid, vertex_element_incidence
+
+    T = np.asarray(T, dtype=np.int64)
+    faces = np.asarray(faces, dtype=np.int64)
+    n = boundary.size
+    # the tests run on the positions p / |p| of the boundary rows (the fold test of a boundary face is
+    # the same for p and p / |p|)
+    checks = [(T, lambda P, E: tet_volumes(retract(P, boundary)[0], E), vertex_element_incidence(T, n)),
+              (faces, face_dets, vertex_element_incidence(faces, n))]
+
+    def damp(x, step):
+        D, _, _ = damp_until_valid(x.reshape(n, 3), step.reshape(n, 3), checks)
+        return D.ravel()
+
+    return damp
 
 
 #: Weight of the tet term in the star phase of :func:`refine_ball_lbfgs` (the star term has weight 1).
@@ -296,7 +329,7 @@ STAR_TET_WEIGHT = 0.1
 def refine_ball_lbfgs(U: np.ndarray, T: np.ndarray, boundary: np.ndarray, faces: np.ndarray,
                       vol_share: np.ndarray, face_share: np.ndarray, precond, *, iterations: int = 40,
                       star_iterations: int = 0, memory: int = 10, rel_tolerance: float = 1e-6,
-                      face_weight: float = FACE_WEIGHT):
+                      face_weight: float = FACE_WEIGHT, local_damping: bool = False):
     """Lower the volume distortion of a bijective ball map (module docstring).
 
     Parameters
@@ -316,6 +349,10 @@ def refine_ball_lbfgs(U: np.ndarray, T: np.ndarray, boundary: np.ndarray, faces:
         evens out single tets, the star term the volume distribution that (6.1) measures.
     memory, rel_tolerance
         As in :func:`preconditioned_lbfgs`.
+    local_damping : bool
+        Damp each trial step at the vertices of the tets it would invert (and the boundary faces it would
+        fold) before the line search tests it (:func:`meshparam.maps.gauss_newton.damp_until_valid`),
+        instead of only halving the whole step: for rough starts, where the barrier refuses most steps.
 
     Returns
     -------
@@ -333,6 +370,7 @@ def refine_ball_lbfgs(U: np.ndarray, T: np.ndarray, boundary: np.ndarray, faces:
 
     workers = min(os.cpu_count() or 1, 8)
     x = np.array(U, dtype=np.float64).ravel()
+    damp = _local_damping(T, faces, boundary) if local_damping else None
     # the many small BLAS calls of the loop (dot products, triangular solves) run faster on one thread;
     # the energy's chunks use the cores instead
     with serial_blas(), ThreadPoolExecutor(max_workers=workers) as pool:
@@ -342,13 +380,13 @@ def refine_ball_lbfgs(U: np.ndarray, T: np.ndarray, boundary: np.ndarray, faces:
         info = {"iterations": 0, "energy_before": None, "energy_after": None, "stopped": "not run"}
         if iterations > 0:
             x, info = preconditioned_lbfgs(energy, x, metric, iterations=iterations, memory=memory,
-                                           rel_tolerance=rel_tolerance)
+                                           rel_tolerance=rel_tolerance, damp=damp)
         info["evaluations"] = energy.evaluations
         if star_iterations > 0:
             star = BarrierVolumeEnergy(T, faces, boundary, vol_share, face_share, face_weight=face_weight,
                                        star_weight=1.0, tet_weight=STAR_TET_WEIGHT, executor=executor)
             x, info["star"] = preconditioned_lbfgs(star, x, metric, iterations=star_iterations, memory=memory,
-                                                   rel_tolerance=rel_tolerance)
+                                                   rel_tolerance=rel_tolerance, damp=damp)
             info["star"]["evaluations"] = star.evaluations
     X, _ = energy.positions(x)
     info["seconds"] = time.perf_counter() - t0
