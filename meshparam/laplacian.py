@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from .geometry import face_areas
+from .geometry import cross_columns, dot_columns, element_columns, face_areas
 
 #: Cotangent magnitudes are clamped to this value. Sliver triangles (angles of
 #: 1e-3 degrees occur in real scans) otherwise give weights of 1e5 and more that
@@ -27,15 +27,15 @@ def cotangents(V: np.ndarray, F: np.ndarray, *, clamp: float = COT_CLAMP) -> np.
     alone would not). A degenerate face (zero area) gets zero weights.
     """
     out = np.empty(F.shape, dtype=float)
-    P = [V[F[:, k]] for k in range(3)]
+    p = element_columns(V, np.ascontiguousarray(np.asarray(F).T))
     crn = None
     for k in range(3):
-        a = P[(k + 1) % 3] - P[k]
-        b = P[(k + 2) % 3] - P[k]
-        out[:, k] = np.einsum("ij,ij->i", a, b)
+        a = [p[(k + 1) % 3][i] - p[k][i] for i in range(3)]
+        b = [p[(k + 2) % 3][i] - p[k][i] for i in range(3)]
+        out[:, k] = dot_columns(a, b)
         if crn is None:
-            cr = np.cross(a, b)
-            crn = np.sqrt(np.einsum("ij,ij->i", cr, cr))  # twice the area, the same at every corner
+            cr = cross_columns(a, b)
+            crn = np.sqrt(dot_columns(cr, cr))  # twice the area, the same at every corner
     with np.errstate(divide="ignore", invalid="ignore"):
         out /= crn[:, None]
     bad = ~np.all(np.isfinite(out), axis=1)

@@ -154,3 +154,24 @@ def test_refined_sem_is_fold_free_where_the_published_one_folds():
     assert paper.metrics["folded_faces"] > 0
     assert refined.metrics["folded_faces"] == 0
     assert refined.metrics["area_ratio_sd"] < paper.metrics["area_ratio_sd"]
+
+
+def test_mobius_balance_centres_the_barycentre_with_the_analytic_jacobian():
+    from meshparam.maps.mobius import _barycentre, ball_translation, mobius_balance
+
+    rng = np.random.default_rng(0)
+    V, F = load("spot.obj")
+    U = mp.spherical_conformal_map(V, F, mobius=False)
+    w = rng.random(len(F)) + 0.5
+    wv = np.bincount(F.ravel(), weights=np.repeat(w / w.sum() / 3.0, 3), minlength=len(U))
+    c = np.array([0.1, -0.2, 0.05])
+    b, J = _barycentre(U, c, wv, jacobian=True)
+    np.testing.assert_allclose(b, wv @ ball_translation(U, c), atol=1e-14)
+    h = 1e-6
+    Jfd = np.column_stack([(_barycentre(U, c + h * e, wv)[0] - _barycentre(U, c - h * e, wv)[0]) / (2 * h)
+                           for e in np.eye(3)])
+    np.testing.assert_allclose(J, Jfd, atol=1e-7)
+    # the balanced map's barycentre is at the origin, and it is still a map onto the unit sphere
+    X = mobius_balance(U, F, w)
+    assert np.linalg.norm(wv @ X) < 1e-9 < np.linalg.norm(wv @ U)
+    np.testing.assert_allclose(np.linalg.norm(X, axis=1), 1.0, atol=1e-12)

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..bijectivity import folded_faces, repair_sphere_folds
 from ..errors import NumericalError
-from ..geometry import face_areas
+from ..geometry import element_columns, face_areas
 from ..laplacian import LaplacianPattern, cotangent_corner_weights
 from ..solvers import DirichletSolver, SolverName
 from .common import check_finite, check_sphere_image, orient_like_source, pick_backend, prepare_surface
@@ -34,8 +34,10 @@ def image_area(U: np.ndarray, F: np.ndarray) -> float:
 
 def most_regular_face(V: np.ndarray, F: np.ndarray) -> int:
     """Index of the face whose edge lengths deviate least from their mean (Alg. 4.1, step 2)."""
-    e = np.stack([np.linalg.norm(V[F[:, (k + 1) % 3]] - V[F[:, k]], axis=1) for k in range(3)], axis=1)
-    dev = np.linalg.norm(e - e.mean(axis=1, keepdims=True), axis=1) / e.mean(axis=1)
+    p = element_columns(V, np.ascontiguousarray(F.T))
+    e = [np.sqrt(sum((p[(k + 1) % 3][i] - p[k][i]) ** 2 for i in range(3))) for k in range(3)]
+    mean = (e[0] + e[1] + e[2]) / 3.0
+    dev = np.sqrt((e[0] - mean) ** 2 + (e[1] - mean) ** 2 + (e[2] - mean) ** 2) / mean
     # near-ties (subdivided meshes have many equal faces) go to the lowest index, so a rigid
     # motion of the input, which perturbs dev by rounding only, picks the same face
     return int(np.argmin(np.round(dev, 9)))

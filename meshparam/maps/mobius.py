@@ -21,12 +21,33 @@ def ball_translation(U: np.ndarray, c: np.ndarray) -> np.ndarray:
     return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
+def _barycentre(U: np.ndarray, c: np.ndarray, wv: np.ndarray, jacobian: bool = False):
+    """``wv @ ball_translation(U, c)`` and, optionally, its 3 x 3 Jacobian in ``c``.
+
+    With ``d = x - c``, ``q = |d|^2``, ``s = 1 - |c|^2`` and ``M = s d / q - c``:
+    ``dM/dc = -2 (d / q) c^T + s (2 d d^T / q - I) / q - I``.
+    """
+    d = U - c
+    q = np.einsum("ij,ij->i", d, d)
+    s = 1.0 - c @ c
+    X = s * d / q[:, None] - c
+    X /= np.linalg.norm(X, axis=1, keepdims=True)
+    b = wv @ X
+    if not jacobian:
+        return b, None
+    wq = wv / q
+    A = wq @ d
+    B = (d * (wq / q)[:, None]).T @ d
+    J = -2.0 * np.outer(A, c) + s * (2.0 * B - wq.sum() * np.eye(3)) - wv.sum() * np.eye(3)
+    return b, J
+
+
 def mobius_balance(U: np.ndarray, F: np.ndarray, weights: np.ndarray, *, tol: float = 1e-9,
                    max_iterations: int = 30) -> np.ndarray:
     """Move the ``weights``-weighted barycentre of the face centroids of ``U`` to the origin.
 
     Solves ``c(t) = 0`` for the translation ``t`` of :func:`ball_translation` by Newton's
-    method with a finite-difference Jacobian (3 x 3), damped to stay inside the ball.
+    method with the analytic 3 x 3 Jacobian (:func:`_barycentre`), damped to stay inside the ball.
 
     Parameters
     ----------
@@ -42,17 +63,11 @@ def mobius_balance(U: np.ndarray, F: np.ndarray, weights: np.ndarray, *, tol: fl
     w = weights / weights.sum()
     wv = np.bincount(F.reshape(-1), weights=np.repeat(w / 3.0, 3), minlength=U.shape[0])
 
-    def bary(t):
-        X = ball_translation(U, t) if t.any() else U
-        return wv @ X
-
     t = np.zeros(3)
-    c = bary(t)
+    c, J = _barycentre(U, t, wv, jacobian=True)
     for _ in range(max_iterations):
         if np.linalg.norm(c) < tol:
             break
-        eps = 1e-6
-        J = np.column_stack([(bary(t + eps * e) - c) / eps for e in np.eye(3)])
         try:
             step = -np.linalg.solve(J, c)
         except np.linalg.LinAlgError:
@@ -61,11 +76,11 @@ def mobius_balance(U: np.ndarray, F: np.ndarray, weights: np.ndarray, *, tol: fl
         while lam > 1e-4:
             tn = t + lam * step
             if np.linalg.norm(tn) < 0.999:
-                cn = bary(tn)
+                cn, Jn = _barycentre(U, tn, wv, jacobian=True)
                 if np.linalg.norm(cn) < np.linalg.norm(c):
                     break
             lam *= 0.5
         else:
             break
-        t, c = tn, cn
+        t, c, J = tn, cn, Jn
     return ball_translation(U, t) if t.any() else U
