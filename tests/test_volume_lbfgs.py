@@ -35,13 +35,18 @@ def test_energy_gradient_matches_finite_differences():
     U = _squeezed(Vn, boundary)
     energy = BarrierVolumeEnergy(T, Fb, boundary, vol, area, face_weight=0.3)
     x = U.ravel().copy()
-    E, g = energy(x)
+    E, _ = energy(x)
     assert np.isfinite(E) and E > 0
-    rng = np.random.default_rng(1)
+    _check_gradient(energy, x, seed=1)
+
+
+def _check_gradient(fun, x, *, seed, h=1e-6):
+    """Directional derivatives of ``fun`` along three random directions against central differences."""
+    _, g = fun(x)
+    rng = np.random.default_rng(seed)
     for _ in range(3):
         d = rng.standard_normal(x.size)
-        h = 1e-6
-        fd = (energy(x + h * d)[0] - energy(x - h * d)[0]) / (2 * h)
+        fd = (fun(x + h * d)[0] - fun(x - h * d)[0]) / (2 * h)
         assert abs(fd - g @ d) < 1e-6 * max(1.0, abs(fd))
 
 
@@ -50,16 +55,10 @@ def test_star_energy_gradient_matches_finite_differences():
     U = _squeezed(Vn, boundary)
     energy = BarrierVolumeEnergy(T, Fb, boundary, vol, area, star_weight=1.0, tet_weight=0.1)
     x = U.ravel().copy()
-    E, g = energy(x)
     star_only = BarrierVolumeEnergy(T, Fb, boundary, vol, area, star_weight=1.0, tet_weight=0.0)
-    assert np.isfinite(E) and star_only(x)[0] > 0
-    rng = np.random.default_rng(3)
-    for fun, grad in ((energy, g), (star_only, star_only(x)[1])):
-        for _ in range(3):
-            d = rng.standard_normal(x.size)
-            h = 1e-6
-            fd = (fun(x + h * d)[0] - fun(x - h * d)[0]) / (2 * h)
-            assert abs(fd - grad @ d) < 1e-6 * max(1.0, abs(fd))
+    assert np.isfinite(energy(x)[0]) and star_only(x)[0] > 0
+    _check_gradient(energy, x, seed=3)
+    _check_gradient(star_only, x, seed=4)
 
 
 def test_star_energy_is_zero_at_the_source_volumes():

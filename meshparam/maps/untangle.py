@@ -12,7 +12,8 @@ penalty that is zero exactly when every element has at least a ``margin`` of its
     E = sum_tau (max(0, m |tau| - |f(tau)|) / s)^2 + sum_t (max(0, m c_t - det(f(t)) / 6) / s_c)^2,
 
 over the vertices near the defects (the rest stay fixed), with boundary vertices parametrised
-radially (``x = p / |p|``) so they stay on the unit sphere, by L-BFGS. Here ``|tau|`` is a tet's
+radially (``x = p / |p|``) so they stay on the unit sphere, by L-BFGS in the metric of the freed
+vertices' graph Laplacian (:func:`meshparam.maps.volume_lbfgs.preconditioned_lbfgs`). Here ``|tau|`` is a tet's
 share of the ball's volume in the source, ``c_t`` a boundary face's share of it by area, and
 ``det(f(t)) / 6`` the signed volume of the cone from the centre over the face: positive exactly
 when the face is unfolded on the sphere (App. B.1). With every tet positive and every boundary
