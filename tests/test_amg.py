@@ -73,7 +73,10 @@ def test_large_solids_use_amg_and_skip_the_gauss_newton_stage(monkeypatch):
         res = ball.ball_volume_preserving_map(E, T, method=method, return_result=True)
         assert res.info["volume_solver"] == "AMGDirichletSolver"
         assert res.info["gauss_newton"] == "skipped (large)" and res.info["gauss_newton_iterations"] == 0
-        assert res.info["lbfgs"] is None
+        if method == "refined":  # a few vertex-star iterations after the line-searched ones
+            assert res.info["lbfgs"]["iterations"] == 0 and res.info["lbfgs"]["star"]["iterations"] > 0
+        else:
+            assert res.info["lbfgs"] is None
         assert inverted_tets(res.U, T) == 0
         assert res.metrics["total_volume_distortion"] <= paper["total_volume_distortion"] * 1.05
 

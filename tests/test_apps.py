@@ -290,3 +290,23 @@ def test_spot_shell_is_printable(spot):
     assert ms.current_mesh().selected_face_number() == 0
     volume = ms.get_geometric_measures()["mesh_volume"]
     assert volume == pytest.approx((1 - 0.63) * np.abs(tet_volumes(V, T)).sum(), rel=1e-9)
+
+
+def test_pockets_of_the_level_set_join_the_region_around_them():
+    from meshparam.apps.hollow import _absorb_pockets
+
+    V, T = cube_grid(10)
+    mesh = LevelCutMesh(V, V, T)
+    c = V[T].mean(axis=1)
+    r = np.linalg.norm(c - 0.5, axis=1)
+    labels = np.where(r < 0.35, 0, 1)  # a cavity in the middle
+    pocket = int(np.argmax(np.linalg.norm(c - 0.05, axis=1) < 0.05))  # one cavity tet in a corner
+    island = int(np.argmin(r))  # one shell tet in the middle of the cavity
+    labels[pocket], labels[island] = 0, 1
+    mesh.labels = labels.copy()
+    assert surface_topology(*mesh.region_surface(0))["components"] == 3  # cavity, pocket, island's wall
+    changed = _absorb_pockets(mesh)
+    assert changed == 2 and mesh.labels[pocket] == 1 and mesh.labels[island] == 0
+    expect = np.where(r < 0.35, 0, 1)
+    np.testing.assert_array_equal(mesh.labels, expect)
+    assert surface_topology(*mesh.region_surface(0))["components"] == 1

@@ -178,3 +178,22 @@ def test_local_damping_keeps_the_map_bijective_and_the_rest_of_the_step():
     # only vertices of tets that would invert are damped
     kept = (damped == step).all(axis=1)
     assert kept.sum() > 0.8 * len(U) and not kept[inner[:3]].all()
+
+
+def test_distortion_is_that_of_the_metrics_and_keep_best_returns_the_lowest():
+    from meshparam.tetbijectivity import tet_volume_metrics
+
+    Vn, T, Fb, boundary, vol, area = _setup()
+    U = _squeezed(Vn, boundary)
+    energy = BarrierVolumeEnergy(T, Fb, boundary, vol, area)
+    assert abs(energy.distortion(U.ravel()) - tet_volume_metrics(Vn, T, U)["total_volume_distortion"]) < 1e-15
+    P = TetLaplacianPattern(T, len(Vn))
+    data = P.assemble_data(tet_cotangent_edge_weights(Vn, T))
+    data[P.diag_pos] *= 1.01
+    precond = DirichletSolver(P).preconditioner(data)
+    R, info = refine_ball_lbfgs(U, T, boundary, Fb, vol, area, precond, iterations=0, star_iterations=8,
+                                keep_best=True)
+    D = tet_volume_metrics(Vn, T, R)["total_volume_distortion"]
+    assert abs(D - info["star"]["distortion"]) < 1e-15
+    assert D < tet_volume_metrics(Vn, T, U)["total_volume_distortion"]
+    assert 0 <= info["star"]["best_iteration"] <= info["star"]["iterations"]

@@ -187,7 +187,44 @@ def _radius_field(base) -> np.ndarray:
 def _carve(base, field, level):
     mesh = LevelCutMesh(base.X, base.Y, base.T)
     cut = mesh.cut(field, level, above=1, below=0)
+    _absorb_pockets(mesh)
     return mesh, cut
+
+
+def _absorb_pockets(mesh) -> int:
+    """Relabel every connected piece of the cavity (label 0) but the largest as shell (label 1), then every
+    piece of the shell but the largest as cavity; return how many tets changed.
+
+    The piecewise-linear interpolant of ``|f|^2`` is not ``|f|^2`` inside a tet, so its level set can close
+    on itself in a few tets (seen: a pocket of 16 faces, 3e-7 of the volume, beside the 0.45 cavity of a
+    2.8K-tet solid): a void that no printer wants and that the reported capacity should not count.
+    """
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    T = mesh.T
+    k = len(T)
+    faces = np.sort(T[:, [[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]]].reshape(-1, 3), axis=1)
+    n = np.int64(max(int(T.max()) + 1, 1))
+    key = (faces[:, 0] * n + faces[:, 1]) * n + faces[:, 2]
+    order = np.argsort(key, kind="stable")
+    owner = np.repeat(np.arange(k), 4)[order]
+    shared = key[order][1:] == key[order][:-1]
+    a, b = owner[:-1][shared], owner[1:][shared]  # tets across each interior face
+    changed = 0
+    for region in (0, 1):
+        lab = mesh.labels
+        same = (lab[a] == region) & (lab[b] == region)
+        graph = sp.coo_matrix((np.ones(int(same.sum())), (a[same], b[same])), shape=(k, k))
+        _, comp = connected_components(graph, directed=False)
+        mask = lab == region
+        if not mask.any():
+            continue
+        volume = np.bincount(comp[mask], weights=mesh.volumes[mask], minlength=int(comp.max()) + 1)
+        stray = mask & (comp != int(np.argmax(volume)))
+        mesh.labels[stray] = 1 - region
+        changed += int(stray.sum())
+    return changed
 
 
 def _capacity_level(base, field, capacity, total):

@@ -37,14 +37,20 @@ GN_REL_TOLERANCE = 0.1
 #: Above this many vertices ``"newton"``'s 3n x 3n Gauss-Newton factorization outgrows the memory target
 #: (measured: 0.8 GB at 19.7K vertices, 1.45 GB and 33 s at 32.8K, growing like n^(4/3) in memory), and
 #: above :data:`LBFGS_LARGE_VERTICES` the L-BFGS of ``"refined"`` and ``"fast"`` outgrows the time target
-#: (a 384K-tet cube, 68.9K vertices: 22.8 s; at 1M tets, 175K vertices, it also stalls against its barrier:
+#: (a 384K-tet cube, 68.9K vertices: 15-23 s; at 1M tets, 175K vertices, it also stalls against its barrier:
 #: D = 0.032 after 40 iterations from the harmonic map). Above them every method but the paper's runs
-#: :data:`LARGE_ITERATIONS` line-searched iterations of (4.20) and the untangling only, and ``solver="auto"``
+#: :data:`LARGE_ITERATIONS` line-searched iterations of (4.20) and the untangling (``"refined"``: fewer, and
+#: a few star iterations, :data:`LARGE_STAR_ITERATIONS`), and ``solver="auto"``
 #: solves them with AMG-preconditioned CG (:mod:`meshparam.amg`, pyamg) instead of a Cholesky factor that
 #: would need 2.6 GB at 1M tets.
 LARGE_VERTICES = 40_000
 LBFGS_LARGE_VERTICES = 80_000
 LARGE_ITERATIONS = 10
+#: ``"refined"`` above :data:`LBFGS_LARGE_VERTICES`: fewer iterations of (4.20), then this many L-BFGS
+#: iterations of the vertex-star phase alone (AMG metric). Measured on the 1M-tet cube: 10 iterations of
+#: (4.20) D 0.0072 in 22 s (the paper's own); 7 + 6 star iterations 0.0048 in 25.9 s; 5 + 10: 0.0055, 25.6 s.
+LARGE_REFINED_ITERATIONS = 7
+LARGE_STAR_ITERATIONS = 6
 #: Above this many vertices (and up to :data:`LBFGS_LARGE_VERTICES`) ``solver="auto"`` gives the L-BFGS
 #: methods AMG for the harmonic map and one AMG V-cycle as the L-BFGS metric: on the 105K-tet cube (19.7K
 #: vertices) 2.06-2.12 s and D 0.0038-0.0039 against 2.75-2.89 s and D 0.0041 with the Cholesky factor; on
@@ -138,8 +144,10 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
         :mod:`meshparam.maps.volume_lbfgs` on a barrier energy of the log volume ratios of the tets,
         then (the last :data:`STAR_SHARE` of the iterations) of the vertex stars that (6.1) measures,
         the boundary gliding on the sphere; no step inverts a tet or folds a boundary face. ``"fast"``:
-        the same with fewer iterations. Above :data:`LBFGS_LARGE_VERTICES` vertices both run ten
-        line-searched iterations of (4.20) and the untangling instead. ``"newton"``: three line-searched
+        the same with fewer iterations. Above :data:`LBFGS_LARGE_VERTICES` vertices ``"fast"`` runs ten
+        line-searched iterations of (4.20) and the untangling instead, ``"refined"``
+        :data:`LARGE_REFINED_ITERATIONS` of them, the untangling and :data:`LARGE_STAR_ITERATIONS`
+        iterations of the vertex-star phase, keeping the iterate with the lowest (6.1). ``"newton"``: three line-searched
         iterations of (4.20), then the
         Gauss-Newton refinement of :mod:`meshparam.maps.volume_newton` (the lowest distortion, at
         several times the cost; above :data:`LARGE_VERTICES` vertices it runs ten line-searched
@@ -224,8 +232,10 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
 
     # harmonic extension (step 4)
     t = time.perf_counter()
+    large_star = method == "refined" and large and LARGE_STAR_ITERATIONS > 0
     cap = max_iterations if max_iterations is not None else (
-        10 if method == "paper" else 0 if lbfgs else LARGE_ITERATIONS if large else 3)
+        10 if method == "paper" else 0 if lbfgs else LARGE_REFINED_ITERATIONS if large_star else
+        LARGE_ITERATIONS if large else 3)
     be = pick_backend(backend, T_work.shape[0] * (1 + cap))
     pattern = TetLaplacianPattern(T_work, n)
     graph = pattern.assemble_data(np.ones((T_work.shape[0], 6)))
@@ -308,17 +318,22 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
                                         rel_tolerance=GN_REL_TOLERANCE, history=history)
                 n_gn += more
                 timings["gauss_newton"] += time.perf_counter() - t
-        if lbfgs:
+        if lbfgs or large_star:
             t = time.perf_counter()
             metric = laplacian.copy()
             metric[pattern.diag_pos] *= 1.0 + METRIC_SHIFT
             precond = dsolver.preconditioner(metric)
-            its = lbfgs_iterations if lbfgs_iterations is not None else (
-                lbfgs_iteration_cap(method, len(T_work)) * (WIDE_TANGLE_ITERATIONS if wide and method == "refined" else 1))
-            star_its = int(round(STAR_SHARE * its))
+            if large_star:
+                its = star_its = lbfgs_iterations if lbfgs_iterations is not None else LARGE_STAR_ITERATIONS
+            else:
+                its = lbfgs_iterations if lbfgs_iterations is not None else (
+                    lbfgs_iteration_cap(method, len(T_work)) *
+                    (WIDE_TANGLE_ITERATIONS if wide and method == "refined" else 1))
+                star_its = int(round(STAR_SHARE * its))
             g, lbfgs_info = refine_ball_lbfgs(g, T_work, fixed, Fb, vol_share, face_share, precond,
                                               iterations=its - star_its, star_iterations=star_its,
-                                              local_damping=very_wide and n - bverts.size >= 0.05 * n)
+                                              local_damping=very_wide and n - bverts.size >= 0.05 * n,
+                                              keep_best=large_star)
             history.append(scaled_stretch_energy(vs, T_work, g))
             timings["lbfgs"] = time.perf_counter() - t
         left = int(inverted_tet_mask(g, T_work).sum())

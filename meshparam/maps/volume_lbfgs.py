@@ -156,6 +156,18 @@ class BarrierVolumeEnergy:
         """The map of the flat parameters ``x`` (boundary rows put on the sphere), and those rows' lengths."""
         return retract(x.reshape(-1, 3), self.boundary)
 
+    def distortion(self, x: np.ndarray) -> float:
+        """The total volume distortion (6.1) of the map ``x``: ``sum_v |a_v - b_v| / 4`` over the vertex stars."""
+        X, _ = self.positions(x)
+        vol = np.concatenate(self._map(lambda chunk: _tet_terms(X, chunk[0])[0], self._chunks))
+        rows = np.concatenate(self._rows)  # chunk by chunk, corner-major within each
+
+        def star_shares(values):
+            return np.bincount(rows, weights=np.concatenate([np.tile(values[c[1]], 4) for c in self._chunks]),
+                               minlength=self.boundary.size)
+
+        return 0.25 * float(np.abs(star_shares(self.w) - star_shares(vol) / vol.sum()).sum())
+
     def __call__(self, x: np.ndarray):
         """``(E, gradient)`` at ``x``, or ``(inf, None)`` where a tet or a boundary face is not positive."""
         self.evaluations += 1
@@ -329,7 +341,7 @@ STAR_TET_WEIGHT = 0.1
 def refine_ball_lbfgs(U: np.ndarray, T: np.ndarray, boundary: np.ndarray, faces: np.ndarray,
                       vol_share: np.ndarray, face_share: np.ndarray, precond, *, iterations: int = 40,
                       star_iterations: int = 0, memory: int = 10, rel_tolerance: float = 1e-6,
-                      face_weight: float = FACE_WEIGHT, local_damping: bool = False):
+                      face_weight: float = FACE_WEIGHT, local_damping: bool = False, keep_best: bool = False):
     """Lower the volume distortion of a bijective ball map (module docstring).
 
     Parameters
@@ -353,6 +365,10 @@ def refine_ball_lbfgs(U: np.ndarray, T: np.ndarray, boundary: np.ndarray, faces:
         Damp each trial step at the vertices of the tets it would invert (and the boundary faces it would
         fold) before the line search tests it (:func:`meshparam.maps.gauss_newton.damp_until_valid`),
         instead of only halving the whole step: for rough starts, where the barrier refuses most steps.
+    keep_best : bool
+        Return, of the start and the star phase's iterates, the one with the lowest total volume distortion
+        (6.1), which the star energy follows only roughly where single tets are extreme (the 1M-tet cube:
+        D 0.0048 after 6 star iterations, 0.0057 after 14).
 
     Returns
     -------
@@ -385,9 +401,20 @@ def refine_ball_lbfgs(U: np.ndarray, T: np.ndarray, boundary: np.ndarray, faces:
         if star_iterations > 0:
             star = BarrierVolumeEnergy(T, faces, boundary, vol_share, face_share, face_weight=face_weight,
                                        star_weight=1.0, tet_weight=STAR_TET_WEIGHT, executor=executor)
+            best = {}
+            callback = None
+            if keep_best:
+                def callback(it, xi, E):
+                    d = star.distortion(xi)
+                    if not best or d < best["D"]:
+                        best.update(D=d, x=xi.copy(), iteration=it)
+                callback(0, x, None)
             x, info["star"] = preconditioned_lbfgs(star, x, metric, iterations=star_iterations, memory=memory,
-                                                   rel_tolerance=rel_tolerance, damp=damp)
+                                                   rel_tolerance=rel_tolerance, damp=damp, callback=callback)
             info["star"]["evaluations"] = star.evaluations
+            if keep_best:
+                x = best["x"]
+                info["star"].update(best_iteration=best["iteration"], distortion=best["D"])
     X, _ = energy.positions(x)
     info["seconds"] = time.perf_counter() - t0
     log.info("L-BFGS: energy %s -> %s in %d iterations (%d evaluations), star phase %s, %.2f s",
