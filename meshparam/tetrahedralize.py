@@ -210,7 +210,7 @@ def tetrahedralize(V, F, *, edge_length: float | None = None,
     negative = volumes < 0
     if negative.any():
         Tt[negative] = Tt[negative][:, [0, 1, 3, 2]]
-    Tt = _drop_small_pieces(Tt, np.abs(volumes), len(Vt), name)
+    Tt = _drop_small_pieces(Tt, np.abs(volumes), name)
     used = np.unique(Tt)
     if used.size < len(Vt):
         remap = np.full(len(Vt), -1, dtype=np.int64)
@@ -276,25 +276,16 @@ def _decimate(V: np.ndarray, F: np.ndarray, max_faces: int, name: str):
     return U, G
 
 
-def _drop_small_pieces(T: np.ndarray, volumes: np.ndarray, n: int, name: str) -> np.ndarray:
+def _drop_small_pieces(T: np.ndarray, volumes: np.ndarray, name: str) -> np.ndarray:
     """``T`` without the face-connected pieces apart from the largest, when they are tiny (see
     :data:`MAX_DROPPED_VOLUME_FRACTION`); otherwise ``T`` unchanged (validation then names the defect)."""
     import scipy.sparse as sp
     from scipy.sparse.csgraph import connected_components
 
-    from .tetvalidation import TET_FACES
+    from .tetvalidation import face_adjacent_tets
 
     k = len(T)
-    S = np.sort(T[:, TET_FACES].reshape(-1, 3), axis=1)
-    if n < 2_000_000:  # n**3 fits into int64
-        key = (S[:, 0] * n + S[:, 1]) * n + S[:, 2]
-        order = np.argsort(key, kind="stable")
-        same = key[order][1:] == key[order][:-1]
-    else:
-        order = np.lexsort((S[:, 2], S[:, 1], S[:, 0]))
-        same = np.all(S[order][1:] == S[order][:-1], axis=1)
-    owner = order // 4
-    a, b = owner[:-1][same], owner[1:][same]
+    a, b = face_adjacent_tets(T)
     graph = sp.coo_matrix((np.ones(a.size), (a, b)), shape=(k, k)).tocsr()
     count, labels = connected_components(graph, directed=False)
     if count == 1:

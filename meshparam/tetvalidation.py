@@ -27,7 +27,8 @@ from .tetlaplacian import tet_dihedral_angles, tet_volumes
 from .validation import _component_sizes, _duplicates, _plural, _size_list
 from .validation import _inspect as _inspect_surface
 
-__all__ = ["TET_DEFECTS", "TET_FACES", "TetMeshInfo", "boundary_faces", "check_tet_mesh", "validate_tet_mesh"]
+__all__ = ["TET_DEFECTS", "TET_FACES", "TetMeshInfo", "boundary_faces", "check_tet_mesh", "face_adjacent_tets",
+           "validate_tet_mesh"]
 
 TET_DEFECTS = (
     "empty",
@@ -331,12 +332,25 @@ def _degenerate(T, vol, ok, distinct, zero):
              f"mean tet volume {mean:.3g})")]
 
 
+def _face_links(group, order):
+    """Pairs ``(a, b)`` of tets that share a face, from :func:`_group_faces` of their faces (4 rows a tet)."""
+    gs = group[order]
+    link = gs[:-1] == gs[1:]
+    return order[:-1][link] // 4, order[1:][link] // 4
+
+
+def face_adjacent_tets(T) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs ``(a, b)`` of rows of ``T`` (k, 4) whose tets share a face (each interior face once)."""
+    T = np.asarray(T, dtype=np.int64).reshape(-1, 4)
+    n = int(T.max()) + 1 if T.size else 0
+    order, group, _ = _group_faces(T[:, TET_FACES].reshape(-1, 3), n)
+    return _face_links(group, order)
+
+
 def _components(group, order, m):
     """Components of the tets (rows of the face list are 4 per tet) linked through shared faces."""
-    gs = group[order]
-    a, b = order[:-1], order[1:]
-    link = gs[:-1] == gs[1:]
-    g = sp.coo_matrix((np.ones(int(link.sum())), (a[link] // 4, b[link] // 4)), shape=(m, m))
+    a, b = _face_links(group, order)
+    g = sp.coo_matrix((np.ones(a.size), (a, b)), shape=(m, m))
     n_comp, lab = connected_components(g, directed=False)
     if n_comp <= 1:
         return n_comp, ""

@@ -151,14 +151,15 @@ def test_untangling_stops_once_every_element_is_clear(monkeypatch):
     inner = np.flatnonzero(~boundary & (np.linalg.norm(U, axis=1) < 0.5))
     U[inner[:5]] += 0.5 * np.random.default_rng(0).standard_normal((5, 3))
     assert inverted_tets(U, T) > 0
-    R, info = untangle_ball_map(U, T, boundary, Fb, vol, share)
+    # a margin of 90 %: the penalty takes long to vanish, the stop at a fifth of it comes early
+    R, info = untangle_ball_map(U, T, boundary, Fb, vol, share, margin=0.9, max_iterations=3000)
     assert inverted_tets(R, T) == 0 and folded_faces(R, Fb).size == 0
-    # without the early stops the penalty is driven to zero, at many more iterations
     monkeypatch.setattr(untangle, "CLEAR", np.inf)
     monkeypatch.setattr(untangle, "STALL_ITERATIONS", 10**9)
-    R2, info2 = untangle_ball_map(U, T, boundary, Fb, vol, share)
+    monkeypatch.setattr(untangle, "POSITIVE_ITERATIONS", 10**9)
+    R2, info2 = untangle_ball_map(U, T, boundary, Fb, vol, share, margin=0.9, max_iterations=3000)
     assert inverted_tets(R2, T) == 0 and folded_faces(R2, Fb).size == 0
-    assert info["iterations"] < info2["iterations"]
+    assert info["iterations"] < 0.8 * info2["iterations"]
 
 
 def test_polish_lowers_the_energy_and_keeps_the_map_bijective():

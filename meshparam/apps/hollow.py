@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ParameterError
-from ..tetvalidation import boundary_faces
+from ..tetvalidation import boundary_faces, face_adjacent_tets
 from .common import mapped_solid
 from .cutting import LevelCutMesh
 
@@ -202,15 +202,8 @@ def _absorb_pockets(mesh) -> int:
     import scipy.sparse as sp
     from scipy.sparse.csgraph import connected_components
 
-    T = mesh.T
-    k = len(T)
-    faces = np.sort(T[:, [[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]]].reshape(-1, 3), axis=1)
-    n = np.int64(max(int(T.max()) + 1, 1))
-    key = (faces[:, 0] * n + faces[:, 1]) * n + faces[:, 2]
-    order = np.argsort(key, kind="stable")
-    owner = np.repeat(np.arange(k), 4)[order]
-    shared = key[order][1:] == key[order][:-1]
-    a, b = owner[:-1][shared], owner[1:][shared]  # tets across each interior face
+    k = len(mesh.T)
+    a, b = face_adjacent_tets(mesh.T)  # tets across each interior face
     changed = 0
     for region in (0, 1):
         lab = mesh.labels

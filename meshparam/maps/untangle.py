@@ -28,7 +28,8 @@ import time
 import numpy as np
 
 from ..geometry import cross_columns, dot_columns, element_columns
-from ..tetlaplacian import tet_volumes
+from ..bijectivity import face_dets
+from ..tetlaplacian import TET_EDGES, tet_volumes
 from .volume_lbfgs import BarrierVolumeEnergy, preconditioned_lbfgs, pull_back, retract
 
 log = logging.getLogger(__name__)
@@ -50,11 +51,6 @@ STALL_GAIN = 0.01
 #: inverted, which the next, wider round untangled in 400).
 POSITIVE_ITERATIONS = 100
 ROUND_ITERATIONS = 1000
-
-
-def _cone_dets(U, F):
-    a, b, c = U[F[:, 0]], U[F[:, 1]], U[F[:, 2]]
-    return np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0
 
 
 def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: float = MARGIN, rings: int = 2,
@@ -93,7 +89,7 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
     faces = np.asarray(faces, dtype=np.int64)
     n = U.shape[0]
     bad_t = tet_volumes(U, T) <= 0
-    bad_f = _cone_dets(U, faces) <= 0
+    bad_f = face_dets(U, faces) <= 0
     info = {"inverted_before": int(bad_t.sum()), "folded_before": int(bad_f.sum()), "rounds": 0,
             "free_vertices": 0, "freed_vertices": 0, "iterations": 0}
     if not (bad_t.any() or bad_f.any()):
@@ -161,18 +157,18 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
         x, res = preconditioned_lbfgs(energy, U[idx].ravel(), _free_metric(Tl, free_local, m),
                                       iterations=max_iterations, rel_tolerance=1e-12, callback=stop)
         info["iterations"] += int(res["iterations"])
-        res = {"x": x, "fun": res["energy_after"], "nit": res["iterations"]}
-        P = res["x"].reshape(-1, 3)
+        P = x.reshape(-1, 3)
         P[on_sphere] /= np.linalg.norm(P[on_sphere], axis=1, keepdims=True)
         trial = U.copy()
         trial[idx] = P
         # only the elements touching the moved vertices can have changed sign
         trial_t, trial_f = bad_t.copy(), bad_f.copy()
         trial_t[tets] = tet_volumes(trial, T[tets]) <= 0
-        trial_f[tris] = _cone_dets(trial, faces[tris]) <= 0
+        trial_f[tris] = face_dets(trial, faces[tris]) <= 0
         left_t, left_f = int(trial_t.sum()), int(trial_f.sum())
         log.info("untangling round %d: %d free vertices, penalty %.3g after %d iterations, %d inverted tets and "
-                 "%d folded boundary faces left", round_ + 1, idx.size, res["fun"], res["nit"], left_t, left_f)
+                 "%d folded boundary faces left", round_ + 1, idx.size, res["energy_after"], res["iterations"], left_t,
+                 left_f)
         if left_t + left_f < int(bad_t.sum() + bad_f.sum()):
             U, bad_t, bad_f = trial, trial_t, trial_f
         if left_t == 0 and left_f == 0:
@@ -195,8 +191,7 @@ def _free_metric(Tl, free_local, m):
 
     from ..solvers import cholmod_analyze, resolve_solver
 
-    pairs = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
-    E = Tl[:, pairs].reshape(-1, 2)
+    E = Tl[:, TET_EDGES].reshape(-1, 2)
     A = sp.coo_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(m, m)).tocsr()
     A = A + A.T
     L = (sp.diags(np.asarray(A.sum(axis=1)).ravel()) - A).tocsr()

@@ -140,10 +140,11 @@ class BarrierVolumeEnergy:
         self.face_weight = float(face_weight)
         self.star_weight = float(star_weight)
         self.tet_weight = float(tet_weight)
-        if self.star_weight > 0:
-            self._TT = TT
-            self._all_rows = TT.ravel()
-            self._a = np.bincount(self._all_rows, weights=np.tile(self.w, 4), minlength=self.boundary.size)
+        # vertex-star volume shares of the source (each tet's corner-major rows of TT), for the star term
+        # and the distortion (6.1)
+        self._TT = TT
+        self._all_rows = TT.ravel()
+        self._a = np.bincount(self._all_rows, weights=np.tile(self.w, 4), minlength=self.boundary.size)
         self.executor = executor if len(self._chunks) > 1 else None
         self.evaluations = 0
 
@@ -160,13 +161,8 @@ class BarrierVolumeEnergy:
         """The total volume distortion (6.1) of the map ``x``: ``sum_v |a_v - b_v| / 4`` over the vertex stars."""
         X, _ = self.positions(x)
         vol = np.concatenate(self._map(lambda chunk: _tet_terms(X, chunk[0])[0], self._chunks))
-        rows = np.concatenate(self._rows)  # chunk by chunk, corner-major within each
-
-        def star_shares(values):
-            return np.bincount(rows, weights=np.concatenate([np.tile(values[c[1]], 4) for c in self._chunks]),
-                               minlength=self.boundary.size)
-
-        return 0.25 * float(np.abs(star_shares(self.w) - star_shares(vol) / vol.sum()).sum())
+        b = np.bincount(self._all_rows, weights=np.tile(vol, 4), minlength=self.boundary.size) / vol.sum()
+        return 0.25 * float(np.abs(self._a - b).sum())
 
     def __call__(self, x: np.ndarray):
         """``(E, gradient)`` at ``x``, or ``(inf, None)`` where a tet or a boundary face is not positive."""
