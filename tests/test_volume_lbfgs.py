@@ -1,5 +1,6 @@
 """The preconditioned L-BFGS of the ball map and its barrier energy."""
 import numpy as np
+import pytest
 
 from meshparam.bijectivity import folded_faces
 from meshparam.maps.ball import normalize_solid
@@ -50,26 +51,56 @@ def _check_gradient(fun, x, *, seed, h=1e-6):
         assert abs(fd - g @ d) < 1e-6 * max(1.0, abs(fd))
 
 
-def test_star_energy_gradient_matches_finite_differences():
+@pytest.mark.parametrize("form", ["geometric", "ratio", "log"])
+def test_star_energy_gradient_matches_finite_differences(form):
     Vn, T, Fb, boundary, vol, area = _setup()
     U = _squeezed(Vn, boundary)
-    energy = BarrierVolumeEnergy(T, Fb, boundary, vol, area, star_weight=1.0, tet_weight=0.1)
+    energy = BarrierVolumeEnergy(T, Fb, boundary, vol, area, star_weight=1.0, tet_weight=0.1, star_form=form)
     x = U.ravel().copy()
-    star_only = BarrierVolumeEnergy(T, Fb, boundary, vol, area, star_weight=1.0, tet_weight=0.0)
+    star_only = BarrierVolumeEnergy(T, Fb, boundary, vol, area, star_weight=1.0, tet_weight=0.0, star_form=form)
     assert np.isfinite(energy(x)[0]) and star_only(x)[0] > 0
     _check_gradient(energy, x, seed=3)
     _check_gradient(star_only, x, seed=4)
 
 
-def test_star_energy_is_zero_at_the_source_volumes():
+@pytest.mark.parametrize("form", ["geometric", "ratio", "log"])
+def test_star_energy_is_zero_at_the_source_volumes(form):
     Vn, T, Fb, boundary, vol, area = _setup()
     U = _squeezed(Vn, boundary)
     vU = tet_volumes(U, T)
     cone = np.einsum("ij,ij->i", U[Fb[:, 0]], np.cross(U[Fb[:, 1]], U[Fb[:, 2]])) / 6.0
-    E, _ = BarrierVolumeEnergy(T, Fb, boundary, vU, cone, star_weight=1.0)(U.ravel())
+    E, _ = BarrierVolumeEnergy(T, Fb, boundary, vU, cone, star_weight=1.0, star_form=form)(U.ravel())
     assert E < 1e-24
     # and it is what (6.1) measures: D = sum_v |a_v - b_v| / 4 > 0 exactly where E_star > 0
-    assert BarrierVolumeEnergy(T, Fb, boundary, vol, area, star_weight=1.0, tet_weight=0.0)(U.ravel())[0] > 1e-4
+    assert BarrierVolumeEnergy(T, Fb, boundary, vol, area, star_weight=1.0, tet_weight=0.0,
+                               star_form=form)(U.ravel())[0] > 1e-4
+
+
+def test_star_forms_agree_to_second_order_and_are_their_documented_sums():
+    Vn, T, Fb, boundary, vol, area = _setup()
+    U = _squeezed(Vn, boundary)
+
+    def star_energy(X, form):
+        return BarrierVolumeEnergy(T, Fb, boundary, vol, area, star_weight=1.0, tet_weight=0.0,
+                                   star_form=form)(X.ravel())[0]
+
+    # near the source all three are sum (a - b)^2 / (4 a) to second order
+    Vs = Vn.copy()
+    Vs[~boundary] *= 1.0 + 1e-3 * np.sin(7.0 * Vn[~boundary, :1])
+    Vs[boundary] /= np.linalg.norm(Vs[boundary], axis=1, keepdims=True)
+    small = [star_energy(Vs, f) for f in ("geometric", "ratio", "log")]
+    assert small[0] > 0
+    np.testing.assert_allclose(small, small[0], rtol=0.02)
+    # away from the source, each is its documented sum over the stars' volume shares a (source), b (image)
+    a = np.bincount(T.ravel(), weights=np.repeat(vol / vol.sum(), 4), minlength=len(Vn))
+    vU = tet_volumes(U, T)
+    b = np.bincount(T.ravel(), weights=np.repeat(vU / vU.sum(), 4), minlength=len(Vn))
+    assert (b / a).min() < 0.5 and (b / a).max() > 1.2  # the squeeze crushes the centre's stars
+    expected = {"geometric": ((b - a) ** 2 / (4 * np.sqrt(a * b))).sum(), "ratio": ((b - a) ** 2 / (4 * a)).sum(),
+                "log": (a / 4 * np.log(b / a) ** 2).sum()}
+    for form, value in expected.items():
+        assert abs(star_energy(U, form) - value) < 1e-12 * value
+    assert expected["ratio"] < expected["geometric"] < expected["log"]  # compressions dominate here
 
 
 def test_energy_is_zero_for_a_volume_preserving_map_and_infinite_when_inverted():
@@ -197,3 +228,32 @@ def test_distortion_is_that_of_the_metrics_and_keep_best_returns_the_lowest():
     assert abs(D - info["star"]["distortion"]) < 1e-15
     assert D < tet_volume_metrics(Vn, T, U)["total_volume_distortion"]
     assert 0 <= info["star"]["best_iteration"] <= info["star"]["iterations"]
+
+
+def test_star_phase_falls_back_to_the_log_form_where_it_stalls(monkeypatch):
+    import meshparam.maps.volume_lbfgs as vl
+    from meshparam.tetbijectivity import tet_volume_metrics
+
+    Vn, T, Fb, boundary, vol, area = _setup()
+    U = _squeezed(Vn, boundary)
+    P = TetLaplacianPattern(T, len(Vn))
+    data = P.assemble_data(tet_cotangent_edge_weights(Vn, T))
+    data[P.diag_pos] *= 1.01
+    precond = DirichletSolver(P).preconditioner(data)
+    D0 = tet_volume_metrics(Vn, T, U)["total_volume_distortion"]
+    _, info = refine_ball_lbfgs(U, T, boundary, Fb, vol, area, precond, iterations=0, star_iterations=12)
+    assert info["star"]["form"] == vl.STAR_FORM and "probe_distortion" not in info["star"]
+    # a probe that asks more than any iteration gives: after its iterations the rest runs in the log form
+    monkeypatch.setattr(vl, "STAR_PROBE_GAIN", 1.0)
+    R, info = refine_ball_lbfgs(U, T, boundary, Fb, vol, area, precond, iterations=0, star_iterations=12)
+    star = info["star"]
+    assert star["form"] == f"{vl.STAR_FORM}, then {vl.STAR_FALLBACK_FORM}"
+    assert star["tet_weight"] == vl.STAR_FALLBACK_TET_WEIGHT
+    assert star["probe_distortion"][0] == pytest.approx(D0, rel=1e-12)
+    assert star["iterations"] == 12 and star["probe_distortion"][1] < D0
+    assert inverted_tets(R, T) == 0 and folded_faces(R, Fb).size == 0
+    assert tet_volume_metrics(Vn, T, R)["total_volume_distortion"] < star["probe_distortion"][1]
+    # robust_star: the log form from the start, no probe
+    _, info = refine_ball_lbfgs(U, T, boundary, Fb, vol, area, precond, iterations=0, star_iterations=6,
+                                robust_star=True)
+    assert info["star"]["form"] == vl.STAR_FALLBACK_FORM and "probe_distortion" not in info["star"]

@@ -48,9 +48,10 @@ LBFGS_LARGE_VERTICES = 80_000
 LARGE_ITERATIONS = 10
 #: ``"refined"`` above :data:`LBFGS_LARGE_VERTICES`: fewer iterations of (4.20), then this many L-BFGS
 #: iterations of the vertex-star phase alone (AMG metric). Measured on the 1M-tet cube: 10 iterations of
-#: (4.20) D 0.0072 in 22 s (the paper's own); 7 + 6 star iterations 0.0048 in 25.9 s; 5 + 10: 0.0055, 25.6 s.
+#: (4.20) D 0.0072 in 22 s (the paper's own); 7 + 8 star iterations 0.0027 (the star phase 5.2-5.8 s); from 5 or
+#: 3 iterations of (4.20) the star phase needs 14-16 iterations to reach 0.0053.
 LARGE_REFINED_ITERATIONS = 7
-LARGE_STAR_ITERATIONS = 6
+LARGE_STAR_ITERATIONS = 8
 #: Above this many vertices (and up to :data:`LBFGS_LARGE_VERTICES`) ``solver="auto"`` gives the L-BFGS
 #: methods AMG for the harmonic map and one AMG V-cycle as the L-BFGS metric: on the 105K-tet cube (19.7K
 #: vertices) 2.06-2.12 s and D 0.0038-0.0039 against 2.75-2.89 s and D 0.0041 with the Cholesky factor; on
@@ -333,7 +334,7 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
             g, lbfgs_info = refine_ball_lbfgs(g, T_work, fixed, Fb, vol_share, face_share, precond,
                                               iterations=its - star_its, star_iterations=star_its,
                                               local_damping=very_wide and n - bverts.size >= 0.05 * n,
-                                              keep_best=large_star)
+                                              keep_best=large_star, robust_star=very_wide)
             history.append(scaled_stretch_energy(vs, T_work, g))
             timings["lbfgs"] = time.perf_counter() - t
         left = int(inverted_tet_mask(g, T_work).sum())

@@ -22,11 +22,12 @@ on 2 cores (with the interior block's factor and a diagonal for the boundary row
 
 The total volume distortion (6.1) is measured on vertex stars (the volume share of the tets around each
 vertex, a smoothed measure), which the tet term above evens out only indirectly: it spends its effort
-on single badly shaped tets. A last phase therefore minimises the vertex-star energy
-``sum_v (a_v / 4) log(b_v / a_v)^2`` (:class:`BarrierVolumeEnergy` with ``star_weight``), the tet
-term kept at a tenth as a regulariser and the barrier unchanged. Measured on the 105K-tet cube: 30
-tet iterations then 10 star iterations give D = 0.0041 against 0.0075 for 40 tet iterations (same time);
-spot_tet 0.0090 -> 0.0040, the 12^3 cube 0.0051 -> 0.0017.
+on single badly shaped tets. A last phase therefore minimises a vertex-star energy, the squared
+difference of the stars' volume shares over their geometric mean (:class:`BarrierVolumeEnergy` with
+``star_weight`` and ``star_form``), the tet term kept at :data:`STAR_TET_WEIGHT` as a regulariser and the
+barrier unchanged. Measured on the 105K-tet cube: 30 tet iterations then 10 star iterations give
+D = 0.0038 against 0.0075 for 40 tet iterations (same time); spot_tet 0.0090 -> 0.0012, the 12^3 cube
+0.0051 -> 0.0004.
 """
 from __future__ import annotations
 
@@ -109,10 +110,19 @@ class BarrierVolumeEnergy:
     face_weight : float
         ``lambda``.
     star_weight, tet_weight : float
-        With ``star_weight > 0`` the energy is ``tet_weight * E + star_weight * E_star``, where
-        ``E_star = sum_v (a_v / 4) log(b_v / a_v)^2`` over the vertex stars: ``a_v`` and ``b_v`` are the
-        volume shares of the tets around ``v`` in the source and in the image (each sums to 4), the
-        quantities of the total volume distortion (6.1), ``D = sum_v |a_v - b_v| / 4``.
+        With ``star_weight > 0`` the energy is ``tet_weight * E + star_weight * E_star`` with a term
+        ``E_star`` over the vertex stars: ``a_v`` and ``b_v`` are the volume shares of the tets around ``v``
+        in the source and in the image (each sums to 4), the quantities of the total volume distortion
+        (6.1), ``D = sum_v |a_v - b_v| / 4``.
+    star_form : {"geometric", "ratio", "log"}
+        ``E_star`` is ``sum_v (b_v - a_v)^2 / (4 sqrt(a_v b_v))`` (``"geometric"``: squared difference over
+        the geometric mean, symmetric in ``a`` and ``b``), ``sum_v (b_v - a_v)^2 / (4 a_v)`` (``"ratio"``),
+        or ``sum_v (a_v / 4) log(b_v / a_v)^2`` (``"log"``). All three are ``sum_v (a_v - b_v)^2 / (4 a_v)``
+        to second order; they differ on strongly compressed or expanded stars. ``"ratio"`` is bounded for
+        ``b_v -> 0`` and trades a few crushed stars for the rest (the 1M-tet cube: D 0.0027, but 0.1 % of the
+        stars compressed more than 20 times, SD of (6.2) 0.88); ``"log"`` grows slowly in both directions and
+        spends its iterations on the extremes (D 0.0048-0.0050, SD 0.08); ``"geometric"`` lies between
+        (D 0.0036, SD 0.11; the compression of a star costs ``~ 1 / sqrt(b_v)``).
     executor : concurrent.futures.Executor, optional
         Runs the chunks of :data:`CHUNK_TETS` tets in parallel; serial without one.
 
@@ -120,12 +130,16 @@ class BarrierVolumeEnergy:
     -----
     With ``v`` the tet volumes, ``V = sum v``, ``l = log(v / V / w)``: ``dE/dv = 2 w l / v - sum(2 w l) / V``
     (the total changes with the gliding boundary), and likewise for the cone volumes. For the star term,
-    with ``c_v = dE_star / db_v = 2 (a_v / 4) log(b_v / a_v) / b_v`` and ``N_v = V b_v``:
-    ``dE_star / dv_tau = sum_{v in tau} c_v / V - sum_v c_v N_v / V^2``.
+    with ``c_v = dE_star / db_v`` (``"log"``: ``2 (a_v / 4) log(b_v / a_v) / b_v``; ``"ratio"``:
+    ``(b_v / a_v - 1) / 2``; ``"geometric"``, with ``r = b_v / a_v``: ``(3 sqrt(r) / 2 - 1 / sqrt(r) - 1 / (2 r^1.5)) / 4``)
+    and ``N_v = V b_v``: ``dE_star / dv_tau = sum_{v in tau} c_v / V - sum_v c_v N_v / V^2``.
     """
 
     def __init__(self, T, faces, boundary, vol_share, face_share, *, face_weight: float = FACE_WEIGHT,
-                 star_weight: float = 0.0, tet_weight: float = 1.0, executor=None):
+                 star_weight: float = 0.0, tet_weight: float = 1.0, star_form: str = "ratio", executor=None):
+        if star_form not in ("geometric", "ratio", "log"):
+            raise ValueError(f"star_form must be 'geometric', 'ratio' or 'log', got {star_form!r}")
+        self.star_form = star_form
         TT = np.ascontiguousarray(np.asarray(T, dtype=np.int64).T)
         k = TT.shape[1]
         n_chunks = max(1, int(round(k / CHUNK_TETS))) if executor is not None else 1
@@ -188,9 +202,19 @@ class BarrierVolumeEnergy:
             a = self._a
             Nf = np.bincount(self._all_rows, weights=np.tile(vol, 4), minlength=n)
             b = Nf / total
-            ls = np.log(b / a)
-            E += self.star_weight * float(0.25 * a @ (ls * ls))
-            cs = 0.5 * a * ls / b
+            if self.star_form == "ratio":
+                rr = b / a - 1.0
+                E += self.star_weight * float(0.25 * a @ (rr * rr))
+                cs = 0.5 * rr
+            elif self.star_form == "geometric":
+                rr = b / a
+                sr = np.sqrt(rr)
+                E += self.star_weight * float(0.25 * a @ ((rr - 1.0) ** 2 / sr))
+                cs = 0.25 * (1.5 * sr - 1.0 / sr - 0.5 / (rr * sr))
+            else:
+                ls = np.log(b / a)
+                E += self.star_weight * float(0.25 * a @ (ls * ls))
+                cs = 0.5 * a * ls / b
             dv += self.star_weight * (cs[self._TT].sum(axis=0) / total - (cs @ Nf) / total ** 2) / 6.0
         grads = self._map(lambda part, chunk, rows: _tet_gradient(n, rows, part[1], dv[chunk[1]]),
                           parts, self._chunks, self._rows)
@@ -330,14 +354,85 @@ def _local_damping(T, faces, boundary):
     return damp
 
 
-#: Weight of the tet term in the star phase of :func:`refine_ball_lbfgs` (the star term has weight 1).
-STAR_TET_WEIGHT = 0.1
+#: The star phase of :func:`refine_ball_lbfgs`: the star term in this form, the tet term at this weight (the
+#: star term has weight 1). Measured against the ``"log"`` form at 0.1 (the phase of the previous release),
+#: D (6.1): spot_tet 0.0040 -> 0.0012, the 12^3 cube 0.0016 -> 0.0004, fTetWild's solids of fandisk
+#: 0.0080 -> 0.0024, max_planck_18k 0.0021 -> 0.0006, bimba_50k 0.0040 -> 0.0013; the 1M-tet cube, 8 star
+#: iterations after 7 of (4.20): 0.0036 (0.0048). The per-tet stretch factors spread a little more
+#: (spot_tet: SD of sigma 0.104 -> 0.116, 1st-99th percentile 0.82-1.27 -> 0.80-1.30): the star term does
+#: not see single tets. A tet weight of 0.003 halves D again on the small solids but widens the spread
+#: (bimba: 99th percentile of sigma 1.60 -> 1.84).
+STAR_TET_WEIGHT = 0.01
+STAR_FORM = "geometric"
+#: ... unless it stalls: where the first :data:`STAR_PROBE_ITERATIONS` iterations lowered D by less than
+#: :data:`STAR_PROBE_GAIN` of it (steps refused because a tet would invert: the weak tet term is a weak
+#: barrier), the phase goes on in the ``"log"`` form with the tet term at :data:`STAR_FALLBACK_TET_WEIGHT`.
+#: Measured in the ``"ratio"`` form, the same with ``"geometric"``: octopus_low_tet and fTetWild's solid of
+#: bunny_7k stall (bunny: D 0.0302 -> 0.0300 in 5 iterations, 0.0286 after 134, against 0.0163 in the
+#: ``"log"`` form; with this fallback 0.0130; octopus 0.2943 against 0.2405). After a very wide untangling
+#: (``robust_star``) the whole phase runs in the ``"log"`` form: the solids of brain_25k and knight_1k do not
+#: stall but end higher (brain 0.0955 geometric, 0.0935 ratio, against 0.0792; knight 0.0904 ratio against
+#: 0.0512).
+STAR_PROBE_ITERATIONS = 5
+STAR_PROBE_GAIN = 0.05
+STAR_FALLBACK_FORM = "log"
+STAR_FALLBACK_TET_WEIGHT = 0.1
+
+
+def _star_phase(x, T, faces, boundary, vol_share, face_share, metric, executor, *, iterations, memory,
+                rel_tolerance, face_weight, damp, keep_best, robust):
+    """The vertex-star phase of :func:`refine_ball_lbfgs`, with its probe and fallback (:data:`STAR_FORM`)."""
+    def energy(form, weight):
+        return BarrierVolumeEnergy(T, faces, boundary, vol_share, face_share, face_weight=face_weight,
+                                   star_weight=1.0, tet_weight=weight, star_form=form, executor=executor)
+
+    form, weight = (STAR_FALLBACK_FORM, STAR_FALLBACK_TET_WEIGHT) if robust else (STAR_FORM, STAR_TET_WEIGHT)
+    star = energy(form, weight)
+    best = {}
+    probe = {"struggles": False, "D0": star.distortion(x)}
+
+    def callback(it, xi, E):
+        d = None
+        if keep_best:
+            d = star.distortion(xi)
+            if not best or d < best["D"]:
+                best.update(D=d, x=xi.copy(), iteration=it)
+        if it == STAR_PROBE_ITERATIONS and not robust:
+            d = star.distortion(xi) if d is None else d
+            probe["D"] = d
+            if d > (1.0 - STAR_PROBE_GAIN) * probe["D0"]:
+                probe["struggles"] = True
+                return True
+        return False
+
+    if keep_best:
+        callback(0, x, None)
+    x, info = preconditioned_lbfgs(star, x, metric, iterations=iterations, memory=memory,
+                                   rel_tolerance=rel_tolerance, damp=damp, callback=callback)
+    info.update(form=form, tet_weight=weight, evaluations=star.evaluations)
+    if probe["struggles"] and iterations > info["iterations"]:
+        done = info["iterations"]
+        log.info("star phase: D %.4g -> %.4g in %d iterations; going on in the %r form", probe["D0"], probe["D"],
+                 done, STAR_FALLBACK_FORM)
+        star = energy(STAR_FALLBACK_FORM, STAR_FALLBACK_TET_WEIGHT)
+        x, more = preconditioned_lbfgs(star, x, metric, iterations=iterations - done, memory=memory,
+                                       rel_tolerance=rel_tolerance, damp=damp,
+                                       callback=lambda it, xi, E: callback(it + done, xi, E))
+        info = {**more, "iterations": done + more["iterations"], "energy_before": info["energy_before"],
+                "form": f"{STAR_FORM}, then {STAR_FALLBACK_FORM}", "tet_weight": STAR_FALLBACK_TET_WEIGHT,
+                "probe_distortion": [probe["D0"], probe["D"]],
+                "evaluations": info["evaluations"] + star.evaluations}
+    if keep_best:
+        x = best["x"]
+        info.update(best_iteration=best["iteration"], distortion=best["D"])
+    return x, info
 
 
 def refine_ball_lbfgs(U: np.ndarray, T: np.ndarray, boundary: np.ndarray, faces: np.ndarray,
                       vol_share: np.ndarray, face_share: np.ndarray, precond, *, iterations: int = 40,
                       star_iterations: int = 0, memory: int = 10, rel_tolerance: float = 1e-6,
-                      face_weight: float = FACE_WEIGHT, local_damping: bool = False, keep_best: bool = False):
+                      face_weight: float = FACE_WEIGHT, local_damping: bool = False, keep_best: bool = False,
+                      robust_star: bool = False):
     """Lower the volume distortion of a bijective ball map (module docstring).
 
     Parameters
@@ -352,9 +447,11 @@ def refine_ball_lbfgs(U: np.ndarray, T: np.ndarray, boundary: np.ndarray, faces:
     iterations : int
         L-BFGS iterations on the tet energy.
     star_iterations : int
-        Then L-BFGS iterations on the vertex-star energy (``star_weight=1``, ``tet_weight=``
-        :data:`STAR_TET_WEIGHT` in :class:`BarrierVolumeEnergy`), in the same metric: the tet term
-        evens out single tets, the star term the volume distribution that (6.1) measures.
+        Then L-BFGS iterations on the vertex-star energy (``star_weight=1``, ``star_form=``
+        :data:`STAR_FORM`, ``tet_weight=`` :data:`STAR_TET_WEIGHT` in :class:`BarrierVolumeEnergy`), in the
+        same metric: the tet term evens out single tets, the star term the volume distribution that (6.1)
+        measures. Where the first :data:`STAR_PROBE_ITERATIONS` of them lower D by less than
+        :data:`STAR_PROBE_GAIN`, the rest run in the :data:`STAR_FALLBACK_FORM` form.
     memory, rel_tolerance
         As in :func:`preconditioned_lbfgs`.
     local_damping : bool
@@ -364,7 +461,10 @@ def refine_ball_lbfgs(U: np.ndarray, T: np.ndarray, boundary: np.ndarray, faces:
     keep_best : bool
         Return, of the start and the star phase's iterates, the one with the lowest total volume distortion
         (6.1), which the star energy follows only roughly where single tets are extreme (the 1M-tet cube:
-        D 0.0048 after 6 star iterations, 0.0057 after 14).
+        D 0.0036 after 8 star iterations, 0.0037 after 10).
+    robust_star : bool
+        Run the whole star phase in the :data:`STAR_FALLBACK_FORM` form (no probe): for starts with
+        extreme tets, e.g. after a very wide untangling.
 
     Returns
     -------
@@ -395,22 +495,10 @@ def refine_ball_lbfgs(U: np.ndarray, T: np.ndarray, boundary: np.ndarray, faces:
                                            rel_tolerance=rel_tolerance, damp=damp)
         info["evaluations"] = energy.evaluations
         if star_iterations > 0:
-            star = BarrierVolumeEnergy(T, faces, boundary, vol_share, face_share, face_weight=face_weight,
-                                       star_weight=1.0, tet_weight=STAR_TET_WEIGHT, executor=executor)
-            best = {}
-            callback = None
-            if keep_best:
-                def callback(it, xi, E):
-                    d = star.distortion(xi)
-                    if not best or d < best["D"]:
-                        best.update(D=d, x=xi.copy(), iteration=it)
-                callback(0, x, None)
-            x, info["star"] = preconditioned_lbfgs(star, x, metric, iterations=star_iterations, memory=memory,
-                                                   rel_tolerance=rel_tolerance, damp=damp, callback=callback)
-            info["star"]["evaluations"] = star.evaluations
-            if keep_best:
-                x = best["x"]
-                info["star"].update(best_iteration=best["iteration"], distortion=best["D"])
+            x, info["star"] = _star_phase(x, T, faces, boundary, vol_share, face_share, metric, executor,
+                                          iterations=star_iterations, memory=memory, rel_tolerance=rel_tolerance,
+                                          face_weight=face_weight, damp=damp, keep_best=keep_best,
+                                          robust=robust_star)
     X, _ = energy.positions(x)
     info["seconds"] = time.perf_counter() - t0
     log.info("L-BFGS: energy %s -> %s in %d iterations (%d evaluations), star phase %s, %.2f s",
