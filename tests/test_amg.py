@@ -75,10 +75,12 @@ def test_large_solids_use_amg_and_skip_the_gauss_newton_stage(monkeypatch):
         assert res.info["gauss_newton"] == "skipped (large)" and res.info["gauss_newton_iterations"] == 0
         if method == "refined":  # a few vertex-star iterations after the line-searched ones
             assert res.info["lbfgs"]["iterations"] == 0 and res.info["lbfgs"]["star"]["iterations"] > 0
+            # (0.0034 against the paper's 0.0173 here)
+            assert res.metrics["total_volume_distortion"] < 0.5 * paper["total_volume_distortion"]
         else:
             assert res.info["lbfgs"] is None
+            assert res.metrics["total_volume_distortion"] <= paper["total_volume_distortion"] * 1.05
         assert inverted_tets(res.U, T) == 0
-        assert res.metrics["total_volume_distortion"] <= paper["total_volume_distortion"] * 1.05
 
 
 def test_mid_size_solids_get_the_lbfgs_with_an_amg_metric(monkeypatch):

@@ -10,7 +10,7 @@ import numpy as np
 from ..bijectivity import folded_faces
 from ..geometry import face_areas
 from ..errors import MeshValidationError
-from ..amg import AMGDirichletSolver, amg_available
+from ..amg import RTOL as AMG_RTOL, AMGDirichletSolver, amg_available
 from ..solvers import DirichletSolver, SolverName
 from ..tetbijectivity import inverted_tet_mask, tet_volume_metrics
 from ..tetlaplacian import TetLaplacianPattern, tet_volumes
@@ -51,7 +51,13 @@ LARGE_ITERATIONS = 10
 #: (4.20) D 0.0072 in 22 s (the paper's own); 7 + 8 star iterations 0.0027 (the star phase 5.2-5.8 s); from 5 or
 #: 3 iterations of (4.20) the star phase needs 14-16 iterations to reach 0.0053.
 LARGE_REFINED_ITERATIONS = 7
-LARGE_STAR_ITERATIONS = 8
+LARGE_STAR_ITERATIONS = 10
+#: ... where the star phase runs in the metric of the stretch Laplacian (4.17) of the last iterate of (4.20)
+#: (one AMG V-cycle), not the source's: the 1M-tet cube D 0.0034 after 10 star iterations against 0.0036-0.0037
+#: (the source's metric; both plateau there), the SD of (6.2) 0.07 against 0.11; and the CG of those iterations
+#: stops at this relative residual (:data:`meshparam.amg.RTOL` elsewhere): the 7 iterations 7.8-8.2 s against
+#: 10.6-11.5 s at 1e-4, the same D (at 1e-3 they stop early, D 0.0057).
+LARGE_STAR_RTOL = 3e-4
 #: Above this many vertices (and up to :data:`LBFGS_LARGE_VERTICES`) ``solver="auto"`` gives the L-BFGS
 #: methods AMG for the harmonic map and one AMG V-cycle as the L-BFGS metric: on the 105K-tet cube (19.7K
 #: vertices) 2.06-2.12 s and D 0.0038-0.0039 against 2.75-2.89 s and D 0.0041 with the Cholesky factor; on
@@ -241,7 +247,7 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
     pattern = TetLaplacianPattern(T_work, n)
     graph = pattern.assemble_data(np.ones((T_work.shape[0], 6)))
     if solver == "amg" or (solver == "auto" and amg_available() and (large or (lbfgs and n > AMG_METRIC_VERTICES))):
-        dsolver = AMGDirichletSolver(pattern)
+        dsolver = AMGDirichletSolver(pattern, rtol=LARGE_STAR_RTOL if large_star else AMG_RTOL)
     else:
         dsolver = DirichletSolver(pattern, solver=solver, ordering="metis" if n > 20_000 else "amd")
     laplacian = _regularized(pattern, be.tet_laplacian_data(pattern, Vn, T_work), graph)
@@ -321,7 +327,10 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
                 timings["gauss_newton"] += time.perf_counter() - t
         if lbfgs or large_star:
             t = time.perf_counter()
-            metric = laplacian.copy()
+            # the source's Laplacian, or above LBFGS_LARGE_VERTICES the stretch Laplacian (4.17) of the last
+            # iterate of (4.20): the star phase then starts from a map far from the source
+            metric = (_regularized(pattern, be.tet_stretch_laplacian_data(pattern, Vn, T_work, g), graph)
+                      if large_star else laplacian.copy())
             metric[pattern.diag_pos] *= 1.0 + METRIC_SHIFT
             precond = dsolver.preconditioner(metric)
             if large_star:

@@ -140,6 +140,7 @@ class BarrierVolumeEnergy:
         if star_form not in ("geometric", "ratio", "log"):
             raise ValueError(f"star_form must be 'geometric', 'ratio' or 'log', got {star_form!r}")
         self.star_form = star_form
+        self.tet_floor = None
         TT = np.ascontiguousarray(np.asarray(T, dtype=np.int64).T)
         k = TT.shape[1]
         n_chunks = max(1, int(round(k / CHUNK_TETS))) if executor is not None else 1
@@ -193,6 +194,8 @@ class BarrierVolumeEnergy:
         w, c, lam = self.w, self.c, self.face_weight
         total, cone = vol.sum(), det.sum()
         lr = np.log(vol / total / w)
+        if self.tet_floor is not None:
+            lr = np.minimum(lr + self.tet_floor, 0.0)
         lf = np.log(det / cone / c)
         mu = self.tet_weight
         E = mu * float(w @ (lr * lr) + lam * (c @ (lf * lf)))
@@ -461,7 +464,7 @@ def refine_ball_lbfgs(U: np.ndarray, T: np.ndarray, boundary: np.ndarray, faces:
     keep_best : bool
         Return, of the start and the star phase's iterates, the one with the lowest total volume distortion
         (6.1), which the star energy follows only roughly where single tets are extreme (the 1M-tet cube:
-        D 0.0036 after 8 star iterations, 0.0037 after 10).
+        D between 0.0033 and 0.0041 from the 6th to the 14th star iteration).
     robust_star : bool
         Run the whole star phase in the :data:`STAR_FALLBACK_FORM` form (no probe): for starts with
         extreme tets, e.g. after a very wide untangling.
