@@ -175,3 +175,32 @@ def test_mobius_balance_centres_the_barycentre_with_the_analytic_jacobian():
     X = mobius_balance(U, F, w)
     assert np.linalg.norm(wv @ X) < 1e-9 < np.linalg.norm(wv @ U)
     np.testing.assert_allclose(np.linalg.norm(X, axis=1), 1.0, atol=1e-12)
+
+
+def test_gauss_newton_block_system_matches_a_dense_assembly():
+    # sum_e w_e J_e J_e^T + mu' (L kron I_2) assembled on the pattern and solved, against the same matrix
+    # built densely corner by corner
+    from meshparam.laplacian import LaplacianPattern, cotangent_corner_weights
+    from meshparam.maps.gauss_newton import BlockSystem
+
+    V, F = icosphere(1)
+    n, m, b = len(V), len(F), 2
+    P = LaplacianPattern(F, n)
+    system = BlockSystem(P, P.face_pair_positions(), b)
+    rng = np.random.default_rng(5)
+    J = rng.standard_normal((m, 3, b))
+    w = rng.uniform(0.5, 2.0, m)
+    smoothing = P.assemble_data(cotangent_corner_weights(V, F))
+    blocks, scale = system.blocks(J, w, smoothing, 0.1)
+    H = np.zeros((b * n, b * n))
+    for e in range(m):
+        for a in range(3):
+            for c in range(3):
+                ia, ic = F[e, a], F[e, c]
+                H[b * ia:b * ia + b, b * ic:b * ic + b] += w[e] * np.outer(J[e, a], J[e, c])
+    L = P.matrix(smoothing).toarray()
+    H += scale * np.kron(L, np.eye(b)) + 1e-12 * scale * np.eye(b * n)
+    rhs = rng.standard_normal((n, b))
+    y = system.solve(blocks, rhs, what="test")
+    np.testing.assert_allclose(H @ y.ravel(), rhs.ravel(), atol=1e-9 * np.abs(rhs).max() * np.abs(H).max())
+    assert scale > 0
