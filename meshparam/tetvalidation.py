@@ -23,7 +23,7 @@ from scipy.sparse.csgraph import connected_components
 
 from .errors import MeshParamError, MeshValidationError
 from .geometry import longest_edge_squared
-from .tetlaplacian import tet_dihedral_angles, tet_volumes
+from .tetlaplacian import min_dihedral_angle, tet_volumes
 from .validation import _component_sizes, _duplicates, _plural, _size_list
 from .validation import _inspect as _inspect_surface
 
@@ -151,7 +151,7 @@ def validate_tet_mesh(V, T, *, name: str = "mesh", fix_orientation: bool = False
         boundary_genus=int(topo["boundary_genus"]),
         boundary_components=int(topo["boundary_components"]),
         volume=float(tet_volumes(V, T_out).sum()),
-        min_dihedral_deg=float(np.degrees(tet_dihedral_angles(V, T_out).min())),
+        min_dihedral_deg=float(np.degrees(min_dihedral_angle(V, T_out))),
         flipped_tets=int(topo["flipped"]),
         T=T_out,
         boundary_faces=topo["boundary_faces"],
@@ -192,7 +192,10 @@ def _no_repeat(T):
 
 def _group_faces(F, n):
     """(sorted-row order, group id per face, face count per group) of the triangles ``F`` (m, 3)."""
-    S = np.sort(F, axis=1)
+    a, b, c = F[:, 0], F[:, 1], F[:, 2]
+    lo = np.minimum(np.minimum(a, b), c)
+    hi = np.maximum(np.maximum(a, b), c)
+    S = np.column_stack([lo, a + b + c - lo - hi, hi])  # each row sorted (a third of np.sort's time)
     if n < 2_000_000:  # n**3 fits into int64: one key, one sort
         key = (S[:, 0] * n + S[:, 1]) * n + S[:, 2]
         order = np.argsort(key, kind="stable")

@@ -322,3 +322,19 @@ def test_metrics_two_tets_analytic():
     U[3] = [0.2, 0.2, -2.0]  # now inverted
     m = tet_volume_metrics(V, T, U)
     assert m["inverted_tets"] == 1 and m["bijective_percent"] == 50.0
+
+
+def test_min_dihedral_angle_is_the_minimum_of_all_dihedral_angles():
+    from meshparam.tetlaplacian import min_dihedral_angle
+
+    rng = np.random.default_rng(11)
+    V, T = cube_grid(4)
+    V = V + 0.03 * rng.standard_normal(V.shape)  # every tet a different shape, still positive
+    assert min_dihedral_angle(V, T, candidates=1) == pytest.approx(tet_dihedral_angles(V, T).min(), rel=1e-12)
+    # a sliver whose cosines round to 1: found, and measured exactly
+    V2, T2 = two_tets()
+    V2 = V2.copy()
+    V2[4] = [0.3, 0.3, -1e-9]
+    exact = tet_dihedral_angles(V2, T2).min()
+    assert exact < 1e-8 and min_dihedral_angle(V2, T2) == exact
+    assert np.isnan(min_dihedral_angle(V2, T2[:0]))
