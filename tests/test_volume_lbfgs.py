@@ -24,6 +24,14 @@ def _setup(k=4):
     return Vn, T, Fb, boundary, np.abs(tet_volumes(Vn, T)), face_areas(Vn, Fb)
 
 
+def _cotangent_metric(Vn, T):
+    """The inverse of the source's cotangent Laplacian, diagonal raised 1 %: the L-BFGS metric."""
+    P = TetLaplacianPattern(T, len(Vn))
+    data = P.assemble_data(tet_cotangent_edge_weights(Vn, T))
+    data[P.diag_pos] *= 1.01
+    return DirichletSolver(P).preconditioner(data)
+
+
 def _squeezed(Vn, boundary):
     U = Vn / np.linalg.norm(Vn[boundary], axis=1).max()
     U[boundary] /= np.linalg.norm(U[boundary], axis=1, keepdims=True)
@@ -153,10 +161,7 @@ def test_star_phase_lowers_the_total_volume_distortion():
 
     Vn, T, Fb, boundary, vol, area = _setup()
     U = _squeezed(Vn, boundary)
-    P = TetLaplacianPattern(T, len(Vn))
-    data = P.assemble_data(tet_cotangent_edge_weights(Vn, T))
-    data[P.diag_pos] *= 1.01
-    precond = DirichletSolver(P).preconditioner(data)
+    precond = _cotangent_metric(Vn, T)
     A, _ = refine_ball_lbfgs(U, T, boundary, Fb, vol, area, precond, iterations=30)
     B, info = refine_ball_lbfgs(U, T, boundary, Fb, vol, area, precond, iterations=20, star_iterations=10)
     assert info["star"]["energy_after"] < info["star"]["energy_before"]
@@ -218,10 +223,7 @@ def test_distortion_is_that_of_the_metrics_and_keep_best_returns_the_lowest():
     U = _squeezed(Vn, boundary)
     energy = BarrierVolumeEnergy(T, Fb, boundary, vol, area)
     assert abs(energy.distortion(U.ravel()) - tet_volume_metrics(Vn, T, U)["total_volume_distortion"]) < 1e-15
-    P = TetLaplacianPattern(T, len(Vn))
-    data = P.assemble_data(tet_cotangent_edge_weights(Vn, T))
-    data[P.diag_pos] *= 1.01
-    precond = DirichletSolver(P).preconditioner(data)
+    precond = _cotangent_metric(Vn, T)
     R, info = refine_ball_lbfgs(U, T, boundary, Fb, vol, area, precond, iterations=0, star_iterations=8,
                                 keep_best=True)
     D = tet_volume_metrics(Vn, T, R)["total_volume_distortion"]
@@ -236,10 +238,7 @@ def test_star_phase_falls_back_to_the_log_form_where_it_stalls(monkeypatch):
 
     Vn, T, Fb, boundary, vol, area = _setup()
     U = _squeezed(Vn, boundary)
-    P = TetLaplacianPattern(T, len(Vn))
-    data = P.assemble_data(tet_cotangent_edge_weights(Vn, T))
-    data[P.diag_pos] *= 1.01
-    precond = DirichletSolver(P).preconditioner(data)
+    precond = _cotangent_metric(Vn, T)
     D0 = tet_volume_metrics(Vn, T, U)["total_volume_distortion"]
     _, info = refine_ball_lbfgs(U, T, boundary, Fb, vol, area, precond, iterations=0, star_iterations=12)
     assert info["star"]["form"] == vl.STAR_FORM and "probe_distortion" not in info["star"]

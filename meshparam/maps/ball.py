@@ -48,8 +48,9 @@ LBFGS_LARGE_VERTICES = 80_000
 LARGE_ITERATIONS = 10
 #: ``"refined"`` above :data:`LBFGS_LARGE_VERTICES`: fewer iterations of (4.20), then this many L-BFGS
 #: iterations of the vertex-star phase alone (AMG metric). Measured on the 1M-tet cube: 10 iterations of
-#: (4.20) D 0.0072 in 22 s (the paper's own); 7 + 8 star iterations 0.0027 (the star phase 5.2-5.8 s); from 5 or
-#: 3 iterations of (4.20) the star phase needs 14-16 iterations to reach 0.0053.
+#: (4.20) D 0.0072 in 22 s (the paper's own); 7 + 10 star iterations 0.0034 in 23 s (the star phase 7-8 s);
+#: fewer iterations of (4.20) leave a worse start (in the ratio form and the source's metric: from 5 or 3 of them
+#: the star phase needed 14-16 iterations to reach 0.0053, from 7 it reached 0.0025 in 10).
 LARGE_REFINED_ITERATIONS = 7
 LARGE_STAR_ITERATIONS = 10
 #: ... where the star phase runs in the metric of the stretch Laplacian (4.17) of the last iterate of (4.20)

@@ -122,7 +122,8 @@ class BarrierVolumeEnergy:
         ``b_v -> 0`` and trades a few crushed stars for the rest (the 1M-tet cube: D 0.0027, but 0.1 % of the
         stars compressed more than 20 times, SD of (6.2) 0.88); ``"log"`` grows slowly in both directions and
         spends its iterations on the extremes (D 0.0048-0.0050, SD 0.08); ``"geometric"`` lies between
-        (D 0.0036, SD 0.11; the compression of a star costs ``~ 1 / sqrt(b_v)``).
+        (D 0.0036, SD 0.11; the compression of a star costs ``~ 1 / sqrt(b_v)``). (8 star iterations in the
+        metric of the source's Laplacian after 7 of (4.20).)
     executor : concurrent.futures.Executor, optional
         Runs the chunks of :data:`CHUNK_TETS` tets in parallel; serial without one.
 
@@ -136,11 +137,10 @@ class BarrierVolumeEnergy:
     """
 
     def __init__(self, T, faces, boundary, vol_share, face_share, *, face_weight: float = FACE_WEIGHT,
-                 star_weight: float = 0.0, tet_weight: float = 1.0, star_form: str = "ratio", executor=None):
+                 star_weight: float = 0.0, tet_weight: float = 1.0, star_form: str = "geometric", executor=None):
         if star_form not in ("geometric", "ratio", "log"):
             raise ValueError(f"star_form must be 'geometric', 'ratio' or 'log', got {star_form!r}")
         self.star_form = star_form
-        self.tet_floor = None
         TT = np.ascontiguousarray(np.asarray(T, dtype=np.int64).T)
         k = TT.shape[1]
         n_chunks = max(1, int(round(k / CHUNK_TETS))) if executor is not None else 1
@@ -194,8 +194,6 @@ class BarrierVolumeEnergy:
         w, c, lam = self.w, self.c, self.face_weight
         total, cone = vol.sum(), det.sum()
         lr = np.log(vol / total / w)
-        if self.tet_floor is not None:
-            lr = np.minimum(lr + self.tet_floor, 0.0)
         lf = np.log(det / cone / c)
         mu = self.tet_weight
         E = mu * float(w @ (lr * lr) + lam * (c @ (lf * lf)))
