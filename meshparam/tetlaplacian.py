@@ -89,12 +89,12 @@ def tet_volumes(V: np.ndarray, T: np.ndarray) -> np.ndarray:
     Positive for positively oriented tets; equal to ``igl.volume(V, T)``.
     """
     X = _components(V, "V")
-    T = np.asarray(T, dtype=np.int64)
-    p0 = X[:, T[:, 0]]
-    d1 = X[:, T[:, 1]] - p0
-    d2 = X[:, T[:, 2]] - p0
-    d3 = X[:, T[:, 3]] - p0
-    return (d1 * _cross(d2, d3)).sum(axis=0) / 6.0
+    TT = np.ascontiguousarray(np.asarray(T, dtype=np.int64).reshape(-1, 4).T)
+    # flat gathers of each coordinate row by each corner row (twice as fast as 2-D fancy indexing at 1M tets)
+    p0 = [X[a][TT[0]] for a in range(3)]
+    d1, d2, d3 = ([X[a][TT[k]] - p0[a] for a in range(3)] for k in (1, 2, 3))
+    return (d1[0] * (d2[1] * d3[2] - d2[2] * d3[1]) + d1[1] * (d2[2] * d3[0] - d2[0] * d3[2])
+            + d1[2] * (d2[0] * d3[1] - d2[1] * d3[0])) / 6.0
 
 
 def tet_dihedral_angles(V: np.ndarray, T: np.ndarray) -> np.ndarray:
