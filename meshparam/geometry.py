@@ -11,9 +11,17 @@ import numpy as np
 def element_columns(X: np.ndarray, ET: np.ndarray):
     """Corner coordinates of elements as lists of (m,) arrays, ``[[x0, y0, z0], [x1, y1, z1], ...]``.
 
-    ``ET`` is the (c, m) transposed element array (a contiguous copy of ``E.T`` gathers fastest).
+    ``ET`` is the (c, m) transposed element array (a contiguous copy of ``E.T`` gathers fastest). Each
+    coordinate is gathered from its own 1-D column view (at 1M tets 0.070 s for the 12 gathers against
+    0.085 s with 2-D indexing, 0.063 s where ``X`` is the transpose of a (3, n) array).
     """
-    return [[X[ET[k], a] for a in range(3)] for k in range(ET.shape[0])]
+    cols = [X[:, a] for a in range(3)]
+    return [[col[ET[k]] for col in cols] for k in range(ET.shape[0])]
+
+
+def corner_edges(p):
+    """The edge vectors from corner 0 to each other corner, as column triples, of :func:`element_columns` ``p``."""
+    return [[p[c][a] - p[0][a] for a in range(3)] for c in range(1, len(p))]
 
 
 def cross_columns(a, b):

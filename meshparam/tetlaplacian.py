@@ -26,6 +26,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from .geometry import corner_edges, cross_columns, dot_columns, element_columns
 from .laplacian import COT_CLAMP
 
 __all__ = [
@@ -88,13 +89,14 @@ def tet_volumes(V: np.ndarray, T: np.ndarray) -> np.ndarray:
 
     Positive for positively oriented tets; equal to ``igl.volume(V, T)``.
     """
-    X = _components(V, "V")
-    TT = np.ascontiguousarray(np.asarray(T, dtype=np.int64).reshape(-1, 4).T)
-    # flat gathers of each coordinate row by each corner row (twice as fast as 2-D fancy indexing at 1M tets)
-    p0 = [X[a][TT[0]] for a in range(3)]
-    d1, d2, d3 = ([X[a][TT[k]] - p0[a] for a in range(3)] for k in (1, 2, 3))
-    return (d1[0] * (d2[1] * d3[2] - d2[2] * d3[1]) + d1[1] * (d2[2] * d3[0] - d2[0] * d3[2])
-            + d1[2] * (d2[0] * d3[1] - d2[1] * d3[0])) / 6.0
+    d1, d2, d3 = _tet_edges(V, T)
+    return dot_columns(d1, cross_columns(d2, d3)) / 6.0
+
+
+def _tet_edges(V, T):
+    """Edge vectors from corner 0 to corners 1, 2, 3 of every tet, as column triples (:mod:`meshparam.geometry`)."""
+    X = _components(V, "V")  # (3, n): its transpose gathers each coordinate from a contiguous column
+    return corner_edges(element_columns(X.T, np.ascontiguousarray(np.asarray(T, dtype=np.int64).reshape(-1, 4).T)))
 
 
 def tet_dihedral_angles(V: np.ndarray, T: np.ndarray) -> np.ndarray:
@@ -114,23 +116,19 @@ def min_dihedral_angle(V: np.ndarray, T: np.ndarray, *, candidates: int = 64) ->
     """The smallest interior dihedral angle (radians) of the tets ``T``: ``tet_dihedral_angles(V, T).min()``.
 
     Ranks the tets by the largest cosine of their dihedral angles, ``-N_a . N_b / (|N_a| |N_b|)`` from the
-    four face normals (no edge lengths, no arc tangents: 0.3 s against 0.9 s at 1M tets), then measures the
-    ``candidates`` best-ranked tets exactly with :func:`tet_dihedral_angles` (accurate for slivers, whose
-    cosines round to 1). ``nan`` for no tets.
+    four face normals (no edge lengths, no arc tangents: at 1M tets 0.25-0.35 s against 0.55-1.28 s for the
+    minimum of all angles), then measures the ``candidates`` best-ranked tets exactly with
+    :func:`tet_dihedral_angles` (accurate for slivers, whose cosines round to 1). ``nan`` for no tets.
     """
     T = np.asarray(T, dtype=np.int64)
     if len(T) == 0:
         return float("nan")
-    X = _components(V, "V")
-    p0 = X[:, T[:, 0]]
-    d1 = X[:, T[:, 1]] - p0
-    d2 = X[:, T[:, 2]] - p0
-    d3 = X[:, T[:, 3]] - p0
-    N1, N2, N3 = _cross(d3, d2), _cross(d1, d3), _cross(d2, d1)
-    N = (-(N1 + N2 + N3), N1, N2, N3)
-    inv = [1.0 / np.sqrt((M * M).sum(axis=0)) for M in N]
+    d1, d2, d3 = _tet_edges(V, T)
+    N1, N2, N3 = cross_columns(d3, d2), cross_columns(d1, d3), cross_columns(d2, d1)
+    N = ([-(N1[a] + N2[a] + N3[a]) for a in range(3)], N1, N2, N3)
     with np.errstate(invalid="ignore", divide="ignore"):
-        cos = np.max([-(N[a] * N[b]).sum(axis=0) * inv[a] * inv[b] for a, b in TET_EDGES], axis=0)
+        inv = [1.0 / np.sqrt(dot_columns(M, M)) for M in N]
+        cos = np.max([-dot_columns(N[a], N[b]) * inv[a] * inv[b] for a, b in TET_EDGES], axis=0)
     cos = np.where(np.isnan(cos), 2.0, cos)  # a degenerate face ranks first
     k = min(candidates, len(T))
     pick = np.argpartition(-cos, k - 1)[:k]

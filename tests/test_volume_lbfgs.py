@@ -223,6 +223,12 @@ def test_distortion_is_that_of_the_metrics_and_keep_best_returns_the_lowest():
     U = _squeezed(Vn, boundary)
     energy = BarrierVolumeEnergy(T, Fb, boundary, vol, area)
     assert abs(energy.distortion(U.ravel()) - tet_volume_metrics(Vn, T, U)["total_volume_distortion"]) < 1e-15
+    # after an evaluation at x the volumes are reused for x itself, and only for it
+    x, y = U.ravel().copy(), (1.01 * U).ravel()
+    energy(x)
+    assert energy.distortion(x) == energy.distortion(x.copy())
+    energy(y)
+    assert energy._last[0] is y and energy.distortion(x) == energy.distortion(x.copy())
     precond = _cotangent_metric(Vn, T)
     R, info = refine_ball_lbfgs(U, T, boundary, Fb, vol, area, precond, iterations=0, star_iterations=8,
                                 keep_best=True)

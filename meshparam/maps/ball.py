@@ -211,7 +211,8 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
             T_work = T_work[:, [0, 1, 3, 2]]
         Fb = boundary_faces(T_work)
     n = V.shape[0]
-    large = n > (LBFGS_LARGE_VERTICES if method in ("refined", "fast") else LARGE_VERTICES)
+    large_limit = LBFGS_LARGE_VERTICES if method in ("refined", "fast") else LARGE_VERTICES
+    large = n > large_limit
     lbfgs = method in ("refined", "fast") and not large
     Vn = normalize_solid(V, T_work)
     vs = np.abs(tet_volumes(Vn, T_work))
@@ -223,6 +224,9 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
     Fb_local = Fb_local.reshape(-1, 3)
     if bverts.size == n:
         raise MeshValidationError(name, "no_interior_vertices", "every vertex is on the boundary")
+    # nearly every vertex on the boundary (octopus_low_tet: 8 of 452 inside): the tets' volumes are the
+    # boundary map's; the untangling's barrier descent is needed, its local damping is not
+    boundary_bound = n - bverts.size < 0.05 * n
     # the L-BFGS lets the boundary glide afterwards: a rougher boundary map serves where most vertices are
     # interior, not where the boundary map sets nearly every tet (octopus_low_tet: 3 steps leave 103
     # inverted tets whose untangling takes 16 s)
@@ -298,8 +302,7 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
         face_share = share * (4.0 * np.pi / 3.0 / share.sum())
         t = time.perf_counter()
         if large:
-            log.info("%s: %d vertices: refinement skipped (above %d)", name, n,
-                     LBFGS_LARGE_VERTICES if method in ("refined", "fast") else LARGE_VERTICES)
+            log.info("%s: %d vertices: refinement skipped (above %d)", name, n, large_limit)
         if not skip_gn:
             g, n_gn = refine_volume(g, T_work, vs, pattern, fixed, boundary_faces=Fb, max_iterations=gn_iterations,
                                     solver=gn_solver, volume_tolerance=2e-3, rel_tolerance=GN_REL_TOLERANCE,
@@ -310,7 +313,7 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
             g, untangled = untangle_ball_map(g, T_work, fixed, Fb, vol_share, face_share)
             wide = untangled["freed_vertices"] > WIDE_TANGLE_SHARE * n and not large
             very_wide = untangled["freed_vertices"] > VERY_WIDE_TANGLE_SHARE * n and not large
-            if wide and (not lbfgs or n - bverts.size < 0.05 * n or very_wide):
+            if wide and (not lbfgs or boundary_bound or very_wide):
                 # a tangle this wide (limbs with no interior vertex) leaves near-flat tets everywhere,
                 # which stall the damped Gauss-Newton steps: a barrier descent first. The L-BFGS needs it
                 # only where nearly every vertex is on the boundary (octopus_low_tet, 8 of 452 inside:
@@ -343,7 +346,7 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
                 star_its = int(round(STAR_SHARE * its))
             g, lbfgs_info = refine_ball_lbfgs(g, T_work, fixed, Fb, vol_share, face_share, precond,
                                               iterations=its - star_its, star_iterations=star_its,
-                                              local_damping=very_wide and n - bverts.size >= 0.05 * n,
+                                              local_damping=very_wide and not boundary_bound,
                                               keep_best=large_star, robust_star=very_wide)
             history.append(scaled_stretch_energy(vs, T_work, g))
             timings["lbfgs"] = time.perf_counter() - t

@@ -27,7 +27,7 @@ import time
 
 import numpy as np
 
-from ..geometry import cross_columns, dot_columns, element_columns
+from ..geometry import corner_edges, cross_columns, dot_columns, element_columns
 from ..bijectivity import face_dets
 from ..tetlaplacian import TET_EDGES, tet_volumes
 from .volume_lbfgs import BarrierVolumeEnergy, preconditioned_lbfgs, pull_back, retract
@@ -214,8 +214,7 @@ def _element_volumes(X, T, F):
 
     The gradients are triples of (k,) columns (:mod:`meshparam.geometry`), one triple per corner.
     """
-    p = element_columns(X, np.ascontiguousarray(T.T))
-    d1, d2, d3 = ([p[c][a] - p[0][a] for a in range(3)] for c in (1, 2, 3))
+    d1, d2, d3 = corner_edges(element_columns(X, np.ascontiguousarray(T.T)))
     N1, N2, N3 = cross_columns(d3, d2), cross_columns(d1, d3), cross_columns(d2, d1)
     vol = -dot_columns(d1, N1) / 6.0
     g0 = [(N1[a] + N2[a] + N3[a]) / 6.0 for a in range(3)]
