@@ -177,8 +177,10 @@ def _add_sphere_layer(ctx, result, what: str) -> dict:
 def generate_spherical_conformal_parametrization(ctx, *, max_iterations: Annotated[int, Range(1, 1000)] = 5,
                                                  tolerance: Annotated[float, Positive] = 1e-6,
                                                  radius: Annotated[float, Positive] = 1.5,
-                                                 mobius: bool = True, repair: bool = True,
-                                                 solver: Solver = "auto", backend: Backend = "auto") -> dict:
+                                                 mobius: Literal["area", "angle", "none"] = "area",
+                                                 laplacian: Literal["cotangent", "intrinsic_delaunay"] = "cotangent",
+                                                 repair: bool = True, solver: Solver = "auto",
+                                                 backend: Backend = "auto") -> dict:
     """Map the current closed genus-0 surface onto the unit sphere, conformally (CEM, Alg. 4.1, 4.2).
 
     Adds the map as a new current layer: the source's vertex and face rows, every vertex at radius 1,
@@ -193,8 +195,14 @@ def generate_spherical_conformal_parametrization(ctx, *, max_iterations: Annotat
         area 4 pi first, so it has no units).
     radius : float, default 1.5
         ``r`` of Alg. 4.2: after the inversion, vertices with ``|h| < r`` are solved again.
-    mobius : bool, default True
-        Apply the Moebius normalisation at the end.
+    mobius : {'area', 'angle', 'none'}, default 'area'
+        Moebius normalisation at the end: the area-weighted barycentre moved to the centre
+        (``'area'``), then the search for the least mean angle distortion (``'angle'``, about 0.3 s
+        more on 100K faces), or none.
+    laplacian : {'cotangent', 'intrinsic_delaunay'}, default 'cotangent'
+        The cotangent Laplacian (4.2) of the mesh's edges, or that of its intrinsic Delaunay
+        triangulation (no negative edge weight; lower angle distortion on meshes with obtuse
+        triangles, about 0.1 s more on 100K faces).
     repair : bool, default True
         Unfold any folded face (App. B.2).
     solver : {'auto', 'cholmod', 'scipy'}, default 'auto'
@@ -219,7 +227,8 @@ def generate_spherical_conformal_parametrization(ctx, *, max_iterations: Annotat
 
     V, F = ctx.arrays()
     res = spherical_conformal_map(V, F, max_iterations=max_iterations, tolerance=tolerance, radius=radius,
-                                  mobius=mobius, repair=repair, solver=solver, backend=backend, validate=False,
+                                  mobius=mobius, laplacian=laplacian,
+                                  repair=repair, solver=solver, backend=backend, validate=False,
                                   name=ctx.label, return_result=True)
     return _add_sphere_layer(ctx, res, "spherical conformal")
 

@@ -163,6 +163,9 @@ def build_parser() -> argparse.ArgumentParser:
     sphere.add_argument("--algorithm", choices=ALGORITHMS, default=None,
                         help="equiareal only: refined (default; SEM then Gauss-Newton, fold-free) or "
                              "paper (Alg. 4.3 as published)")
+    sphere.add_argument("--best-angles", action="store_true",
+                        help="conformal only: the intrinsic Delaunay cotangent Laplacian and the Möbius "
+                             "normalisation of least angle distortion (about 0.5 s more on 100K faces)")
     _add_solver_options(sphere)
     sphere.add_argument("--report", metavar="R.json",
                         help="write a JSON report (sizes, seconds, iterations, distortion); '-' for stdout")

@@ -23,6 +23,8 @@ def run_sphere(args, console: Console) -> int:
     report_path = None if args.report in (None, "-") else Path(args.report)
     picture = None if args.picture is None else Path(args.picture)
 
+    if args.best_angles and args.method != "conformal":
+        raise UsageError(f"--best-angles applies only to --method conformal (got --method {args.method})")
     if args.algorithm is not None and args.method != "equiareal":
         raise UsageError(f"--algorithm {args.algorithm} applies only to --method equiareal "
                          f"(got --method {args.method})")
@@ -43,7 +45,8 @@ def run_sphere(args, console: Console) -> int:
 
     info, seconds["validate"] = _validate(V, F, src.name, console)
     result, seconds["map"] = _map(V, F, method=args.method, algorithm=args.algorithm or "refined",
-                                  solver=solver, backend=args.backend, name=src.name, console=console)
+                                  solver=solver, backend=args.backend, name=src.name, console=console,
+                                  best_angles=args.best_angles)
 
     with StagedOutputs() as staged:
         t = time.perf_counter()
@@ -82,7 +85,8 @@ def sphere_report(src: Path, out: Path | None, V, F, info, result, *, method: st
 
     Keys: ``meshparam_version``, ``input``, ``output``, ``n_vertices``, ``n_faces``, ``input_orientation``
     (+1 outward, -1 inward), ``input_min_angle_deg``, ``method`` (``conformal``/``equiareal``),
-    ``algorithm`` (``refined``/``paper`` for equiareal, else null), ``solver`` (the backend used),
+    ``algorithm`` (``refined``/``paper`` for equiareal, else null), ``best_angles`` (``--best-angles``),
+    ``solver`` (the backend used),
     ``seconds`` (per stage: read, validate, map, write, picture when drawn, total), ``iterations``,
     ``repaired_faces``, ``metrics`` (:func:`meshparam.metrics.sphere_distortion`) and ``map`` (the
     map's own :meth:`MapResult.report` without the metrics: energy history, timings of its stages,
@@ -100,6 +104,7 @@ def sphere_report(src: Path, out: Path | None, V, F, info, result, *, method: st
         "input_min_angle_deg": float(info.min_angle_deg),
         "method": method,
         "algorithm": (algorithm or "refined") if method == "equiareal" else None,
+        "best_angles": bool(result.info.get("best_angles", False)),
         "solver": solver,
         "seconds": {k: round(float(v), 6) for k, v in seconds.items()},
         "iterations": int(result.iterations),
@@ -109,14 +114,16 @@ def sphere_report(src: Path, out: Path | None, V, F, info, result, *, method: st
     }
 
 
-def _map(V, F, *, method: str, algorithm: str, solver: str, name: str, console: Console, backend: str = "auto"):
+def _map(V, F, *, method: str, algorithm: str, solver: str, name: str, console: Console, backend: str = "auto",
+         best_angles: bool = False):
     from . import spherical_area_preserving_map, spherical_conformal_map
 
-    console.progress(f"mapping: {_method_label(method, algorithm, solver)} ...")
+    console.progress(f"mapping: {_method_label(method, algorithm, solver)}{', best angles' if best_angles else ''} ...")
     t = time.perf_counter()
     if method == "conformal":
+        quality = {"laplacian": "intrinsic_delaunay", "mobius": "angle"} if best_angles else {}
         result = spherical_conformal_map(V, F, solver=solver, backend=backend, validate=False, name=name,
-                                         return_result=True)
+                                         return_result=True, **quality)
     else:
         result = spherical_area_preserving_map(V, F, method=algorithm, solver=solver, backend=backend,
                                                validate=False, name=name, return_result=True)

@@ -13,6 +13,7 @@ SciPy's SuperLU on the sliced interior block (``"scipy"``, always available, slo
 from __future__ import annotations
 
 import logging
+import time
 from typing import Literal
 
 import numpy as np
@@ -66,6 +67,9 @@ class DirichletSolver:
         self._symbolic = None
         self._cache = {}
         self.factorizations = 0
+        #: seconds spent in symbolic analyses and numeric factorizations (the part of a map that the
+        #: sparse Cholesky sets; the benchmarks report it)
+        self.factor_seconds = 0.0
         self.solves = 0
 
     def solve(self, data: np.ndarray, fixed: np.ndarray, x: np.ndarray, *, rhs: np.ndarray | None = None,
@@ -112,10 +116,12 @@ class DirichletSolver:
             if reuse is not None and reuse in self._cache:
                 factor, idx = self._cache[reuse]
             else:
+                t0 = time.perf_counter()
                 try:
                     factor, idx = self._factor(data, fixed, free, A_full)
                 except CholmodError as exc:
                     raise NumericalError(f"{what}: interior block is not positive definite ({exc})") from exc
+                self.factor_seconds += time.perf_counter() - t0
                 self.factorizations += 1
                 if reuse is not None:
                     self._cache[reuse] = (factor, idx)
@@ -131,10 +137,12 @@ class DirichletSolver:
                 lu = self._cache[reuse]
             else:
                 A_II = A_full[idx][:, idx].tocsc()
+                t0 = time.perf_counter()
                 try:
                     lu = spla.splu(A_II)
                 except RuntimeError as exc:
                     raise NumericalError(f"{what}: interior block is singular ({exc})") from exc
+                self.factor_seconds += time.perf_counter() - t0
                 self.factorizations += 1
                 if reuse is not None:
                     self._cache[reuse] = lu
@@ -197,14 +205,18 @@ class DirichletSolver:
         """
         A = self.pattern.matrix(np.asarray(data, dtype=float))
         self.factorizations += 1
+        t0 = time.perf_counter()
         if self.backend == "cholmod":
             from sksparse.cholmod import CholmodError
 
             try:
-                return self._numeric(A)
+                factor = self._numeric(A)
             except CholmodError as exc:
                 raise NumericalError(f"preconditioner: matrix not positive definite ({exc})") from exc
+            self.factor_seconds += time.perf_counter() - t0
+            return factor
         lu = spla.splu(A.tocsc())
+        self.factor_seconds += time.perf_counter() - t0
         return lu.solve
 
 

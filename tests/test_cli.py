@@ -184,6 +184,7 @@ def test_report_over_input_is_refused(tmp_path):
     ["sphere", str(SPOT), "{tmp}/out"],                                 # no extension
     ["sphere", str(SPOT), "{tmp}/out.obj", "--picture", "{tmp}/p.jpg"],  # picture must be PNG
     ["sphere", str(SPOT), "{tmp}/out.obj", "--algorithm", "paper"],     # only for equiareal
+    ["sphere", str(SPOT), "{tmp}/out.obj", "--method", "equiareal", "--best-angles"],  # only conformal
     ["sphere", str(SPOT), "{tmp}/missing/out.obj"],                     # no such output folder
     ["sphere", str(SPOT), "{tmp}/out.obj", "--method", "isometric"],    # argparse choice
     ["sphere", str(SPOT)],                                              # argparse: OUT missing
@@ -273,3 +274,19 @@ def test_failure_while_writing_leaves_nothing(tmp_path, monkeypatch):
                  "--report", str(tmp_path / "r.json"), "--quiet"])
     assert code == 1
     assert list(tmp_path.iterdir()) == []  # the mesh, already staged, was discarded too
+
+
+def test_best_angles_lowers_the_angle_distortion(tmp_path, capsys):
+    """--best-angles (intrinsic Delaunay Laplacian, Möbius of least angle distortion) on Spot: exit 0,
+    the report says so, the rows and radius contract hold and the mean angle distortion is lower."""
+    reports = {}
+    for flag in ([], ["--best-angles"]):
+        out = tmp_path / f"spot{len(flag)}.obj"
+        assert main(["sphere", str(SPOT), str(out), "--report", "-", "-q", *flag]) == 0
+        reports[bool(flag)] = json.loads(capsys.readouterr().out)
+        U, G = meshparam.io.read_surface(out)
+        assert np.abs(np.linalg.norm(U, axis=1) - 1).max() < 1e-9
+    assert reports[True]["best_angles"] is True and reports[False]["best_angles"] is False
+    assert reports[True]["metrics"]["folded_faces"] == 0
+    assert (reports[True]["metrics"]["angle_distortion_mean_deg"]
+            < reports[False]["metrics"]["angle_distortion_mean_deg"] - 0.03)

@@ -561,10 +561,10 @@ def test_cli_apply_exit_codes(cli, tmp_path, capsys, monkeypatch):
     capsys.readouterr()
 
     sphere = tmp_path / "cow_sphere.obj"
-    assert cli("apply", "generate_spherical_conformal_parametrization", out, sphere, "--mobius=false",
+    assert cli("apply", "generate_spherical_conformal_parametrization", out, sphere, "--mobius=none",
                "--report", "-") == 0
     report = json.loads(capsys.readouterr().out)
-    assert report["params"]["mobius"] is False and report["metrics"]["folded_faces"] == 0
+    assert report["params"]["mobius"] == "none" and report["metrics"]["folded_faces"] == 0
     U, G = read_surface(sphere)
     np.testing.assert_array_equal(G, F)
 

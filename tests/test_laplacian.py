@@ -81,3 +81,66 @@ def test_pattern_face_pair_positions():
             assert np.array_equal(P.col[pos[:, a, b]], F[:, b])
     A = P.matrix(np.arange(P.nnz, dtype=float))
     assert isinstance(A, sp.csc_matrix) and A.nnz == P.nnz
+
+
+@pytest.mark.parametrize("case", ["closed", "open", "duplicate_face"])
+def test_pattern_twin_path_matches_general_path(case):
+    """The half-edge construction of a closed manifold mesh gives the same pattern and positions as
+    sorting every entry; an open mesh or a repeated face falls back to the sort and stays exact."""
+    V, F = icosphere(2)
+    if case == "open":
+        F = F[1:]
+    elif case == "duplicate_face":
+        F = np.vstack([F, F[:1]])
+    n = V.shape[0]
+    P = LaplacianPattern(F, n)
+    I = np.concatenate([F[:, (k + 1) % 3] for k in range(3)]).astype(np.int64)
+    J = np.concatenate([F[:, (k + 2) % 3] for k in range(3)]).astype(np.int64)
+    twin = LaplacianPattern.__new__(LaplacianPattern)
+    twin.n = n
+    fast = twin._twinned(I, J)
+    assert (fast is None) == (case != "closed")
+    ref = LaplacianPattern.__new__(LaplacianPattern)
+    ref.n = n
+    general = ref._general(I, J)
+    assert np.array_equal(P.indices, ref.indices) and np.array_equal(P.indptr, ref.indptr)
+    if fast is not None:
+        for a, b in zip(fast, general):
+            assert np.array_equal(a, b)
+    # either way the assembled Laplacian is the dense sum of the corner terms
+    w = np.random.default_rng(0).random(F.shape)
+    dense = np.zeros((n, n))
+    for k in range(3):
+        i, j = F[:, (k + 1) % 3], F[:, (k + 2) % 3]
+        np.add.at(dense, (i, j), -w[:, k])
+        np.add.at(dense, (j, i), -w[:, k])
+        np.add.at(dense, (i, i), w[:, k])
+        np.add.at(dense, (j, j), w[:, k])
+    assert np.allclose(P.assemble(w).toarray(), dense, atol=1e-14)
+
+
+
+def test_intrinsic_delaunay_laplacian():
+    """libigl's intrinsic Delaunay triangulation: our weights from its edge lengths give its cotangent
+    matrix, no edge weight is negative, L 1 = 0, and on a Delaunay mesh (an icosphere) it is (4.2)."""
+    import igl
+
+    from meshparam.laplacian import intrinsic_delaunay
+
+    V, F = load("spot.obj")
+    Fi, W = intrinsic_delaunay(V, F)
+    assert Fi.shape == F.shape and (Fi != F).any()  # spot has non-Delaunay edges
+    L = LaplacianPattern(Fi, len(V)).assemble(W)
+    ref = -igl.intrinsic_delaunay_cotmatrix(V, F)[0]
+    assert abs(L - ref).max() < 1e-12 * abs(ref).max()
+    off = L.tocoo()
+    assert off.data[off.row != off.col].max() <= 1e-12          # edge weights >= 0
+    assert np.abs(L @ np.ones(len(V))).max() < 1e-10
+    assert abs(L - L.T).max() < 1e-14
+    # the mesh's own cotangent Laplacian has negative edge weights here
+    own = cotangent_laplacian(V, F).tocoo()
+    assert own.data[own.row != own.col].max() > 0
+    Vi, Fico = icosphere(2)
+    Fi2, W2 = intrinsic_delaunay(Vi, Fico)
+    L2 = LaplacianPattern(Fi2, len(Vi)).assemble(W2)
+    assert abs(L2 - cotangent_laplacian(Vi, Fico)).max() < 1e-12

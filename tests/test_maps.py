@@ -204,3 +204,35 @@ def test_gauss_newton_block_system_matches_a_dense_assembly():
     y = system.solve(blocks, rhs, what="test")
     np.testing.assert_allclose(H @ y.ravel(), rhs.ravel(), atol=1e-9 * np.abs(rhs).max() * np.abs(H).max())
     assert scale > 0
+
+
+
+def test_best_angle_options_on_the_icosphere_and_spot(ico3):
+    """The intrinsic Delaunay Laplacian and the angle Möbius search keep the analytic case (an
+    icosphere is Delaunay: its map is still a rotation of itself) and lower Spot's angle distortion;
+    the angle search never returns a map with a higher mean than its start."""
+    from meshparam.maps.mobius import mobius_minimize_angles
+
+    V, F = ico3
+    res = mp.spherical_conformal_map(V, F, laplacian="intrinsic_delaunay", mobius="angle", return_result=True)
+    R = _best_rotation(V, res.U)
+    assert np.abs(V @ R - res.U).max() < 5e-3 and res.metrics["angle_distortion_mean_deg"] < 0.1
+    assert res.info["best_angles"] is True
+    V, F = load("spot.obj")
+    base = mp.spherical_conformal_map(V, F, return_result=True)
+    idt = mp.spherical_conformal_map(V, F, laplacian="intrinsic_delaunay", return_result=True)
+    best = mp.spherical_conformal_map(V, F, laplacian="intrinsic_delaunay", mobius="angle", return_result=True)
+    a = [r.metrics["angle_distortion_mean_deg"] for r in (base, idt, best)]
+    assert a[2] < a[1] <= a[0] and a[2] < a[0] - 0.05
+    for r in (idt, best):
+        assert r.metrics["folded_faces"] == 0 and r.metrics["radius_error_max"] < 1e-9
+        assert signed_volume(r.U, F) * signed_volume(V, F) > 0
+    U = base.U
+    from meshparam.metrics import angle_distortion
+    Un = mobius_minimize_angles(V, F, U)
+    assert angle_distortion(V, F, Un).mean() <= angle_distortion(V, F, U).mean()
+    assert np.abs(np.linalg.norm(Un, axis=1) - 1).max() < 1e-12
+    with pytest.raises(ValueError, match="laplacian"):
+        mp.spherical_conformal_map(V, F, laplacian="uniform")
+    with pytest.raises(ValueError, match="mobius"):
+        mp.spherical_conformal_map(V, F, mobius="volume")

@@ -22,6 +22,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..bijectivity import face_dets, folded_faces
+from ..geometry import face_areas
 from ..laplacian import LaplacianPattern, cotangent_corner_weights
 from ..solvers import SolverName
 from .gauss_newton import (CLIP_START, BlockSystem, damp_until_valid, descend, element_gradient,
@@ -32,16 +33,14 @@ log = logging.getLogger(__name__)
 
 def normalized_stretch_energy(U: np.ndarray, F: np.ndarray, source_areas: np.ndarray) -> float:
     """``|S| * sum_t |f(t)|^2 / |t| / |f(S)|^2`` (eq. 4.8 made scale-free); >= 1, = 1 iff equiareal."""
-    N = np.cross(U[F[:, 1]] - U[F[:, 0]], U[F[:, 2]] - U[F[:, 0]])
-    a = 0.5 * np.sqrt(np.einsum("ij,ij->i", N, N))
+    a = face_areas(U, F)
     A = a.sum()
     return float(source_areas.sum() * (a * a / source_areas).sum() / (A * A))
 
 
 def log_area_energy(U: np.ndarray, F: np.ndarray, source_areas: np.ndarray) -> float:
     """``sum_t |t| log(r_t)^2 / |S|`` with the area ratios ``r_t`` of DESIGN.md section 4; 0 iff equiareal."""
-    N = np.cross(U[F[:, 1]] - U[F[:, 0]], U[F[:, 2]] - U[F[:, 0]])
-    a = 0.5 * np.sqrt(np.einsum("ij,ij->i", N, N))
+    a = face_areas(U, F)
     with np.errstate(divide="ignore"):
         lr = np.log((a / a.sum()) / (source_areas / source_areas.sum()))
     return float((source_areas * lr * lr).sum() / source_areas.sum())
@@ -130,7 +129,7 @@ def fold_free_step(U: np.ndarray, D: np.ndarray, F: np.ndarray, orientation: flo
 def refine_equiareal(U: np.ndarray, F: np.ndarray, source_areas: np.ndarray, pattern: LaplacianPattern, *,
                      orientation: float, max_iterations: int = 8, rel_tolerance: float = 0.02,
                      area_tolerance: float = 0.0, regularization: float = 1e-2, solver: SolverName = "auto",
-                     history: list | None = None):
+                     history: list | None = None, stats: dict | None = None):
     """Gauss-Newton refinement (module docstring); returns the refined map and the steps taken.
 
     Each step is first damped locally so that it folds no face (:func:`fold_free_step`),
@@ -138,7 +137,8 @@ def refine_equiareal(U: np.ndarray, F: np.ndarray, source_areas: np.ndarray, pat
     (:func:`meshparam.maps.gauss_newton.descend`). Stops after ``max_iterations`` steps, when a
     step gains less than ``rel_tolerance`` of the energy, or when the root-mean-square log area
     ratio falls below ``area_tolerance``. ``history`` receives the normalised stretch energy
-    after each step.
+    after each step; ``stats`` (a dict), the numeric factorizations done (``"factorizations"``) and
+    the seconds spent in them and the symbolic analysis (``"factor_seconds"``), added to its entries.
     """
     model = SphereAreaGaussNewton(F, pattern, source_areas, regularization=regularization, solver=solver)
     incidence = vertex_element_incidence(F, U.shape[0])
@@ -159,4 +159,7 @@ def refine_equiareal(U: np.ndarray, F: np.ndarray, source_areas: np.ndarray, pat
     U, _, steps = descend(U, log_area_energy(U, F, source_areas), model, trial, max_iterations=max_iterations,
                           rel_tolerance=rel_tolerance, rms_tolerance=area_tolerance, on_step=on_step,
                           what="area Gauss-Newton")
+    if stats is not None:
+        stats["factorizations"] = stats.get("factorizations", 0) + model.system.factorizations
+        stats["factor_seconds"] = stats.get("factor_seconds", 0.0) + model.system.factor_seconds
     return U, steps

@@ -9,10 +9,10 @@ import numpy as np
 from ..bijectivity import folded_faces, repair_sphere_folds
 from ..errors import NumericalError
 from ..geometry import element_columns, face_areas
-from ..laplacian import LaplacianPattern, cotangent_corner_weights
+from ..laplacian import LaplacianPattern, cotangent_corner_weights, intrinsic_delaunay
 from ..solvers import DirichletSolver, SolverName
 from .common import check_finite, check_sphere_image, orient_like_source, pick_backend, prepare_surface
-from .mobius import mobius_balance
+from .mobius import mobius_balance, mobius_minimize_angles
 from .result import MapResult
 from .stereographic import inverse_stereographic, inversion, outer_set
 
@@ -115,14 +115,23 @@ def conformal_core(V, F, Vn, orientation, *, max_iterations, tolerance, radius, 
     ``weights="uniform"`` replaces the cotangent weights by 1 on every edge: the initial map of
     Alg. 4.1 is then a convex combination (Tutte) map, bijective in exact arithmetic and far less
     compressive on long protrusions, where the conformal factor underflows (an octopus's
-    tentacles reach chordal areas of 1e-22 and fold numerically).
+    tentacles reach chordal areas of 1e-22 and fold numerically). ``weights="intrinsic_delaunay"``
+    uses the cotangent Laplacian of the intrinsic Delaunay triangulation
+    (:func:`meshparam.laplacian.intrinsic_delaunay`; its own pattern, returned).
+    ``mobius`` is False, True (or ``"area"``: :func:`mobius_balance`) or ``"angle"`` (then
+    :func:`meshparam.maps.mobius.mobius_minimize_angles`).
     """
     t = time.perf_counter()
-    pattern = pattern or LaplacianPattern(F, V.shape[0])
-    if weights == "cotangent":
+    if weights == "intrinsic_delaunay":
+        F_i, W_i = intrinsic_delaunay(Vn, F)
+        pattern = LaplacianPattern(F_i, V.shape[0])
+        L_data = pattern.assemble_data(W_i)
+    elif weights == "cotangent":
+        pattern = pattern or LaplacianPattern(F, V.shape[0])
         L_data = (backend.surface_laplacian_data(pattern, Vn, F) if backend is not None
                   else pattern.assemble_data(cotangent_corner_weights(Vn, F)))
     else:
+        pattern = pattern or LaplacianPattern(F, V.shape[0])
         L_data = pattern.assemble_data(np.full(F.shape, 0.5))
     dsolver = DirichletSolver(pattern, solver=solver)
     timings["laplacian"] = time.perf_counter() - t
@@ -134,13 +143,16 @@ def conformal_core(V, F, Vn, orientation, *, max_iterations, tolerance, radius, 
     if mobius:
         t = time.perf_counter()
         U = mobius_balance(U, F, face_areas(Vn, F))
+        if mobius == "angle":
+            U = mobius_minimize_angles(Vn, F, U)
         timings["mobius"] = time.perf_counter() - t
     U, flipped = orient_like_source(U, F, orientation)
     return U, pattern, dsolver, flipped
 
 
 def spherical_conformal_map(V, F, *, max_iterations: int = 5, tolerance: float = 1e-6, radius: float = 1.5,
-                            mobius: bool = True, repair: bool = True, solver: SolverName = "auto",
+                            mobius: bool | str = "area", laplacian: str = "cotangent", repair: bool = True,
+                            solver: SolverName = "auto",
                             backend: str = "auto", validate: bool = True, name: str = "mesh",
                             return_result: bool = False):
     """Spherical conformal map of a genus-0 closed triangle mesh (CEM, Alg. 4.1 and 4.2).
@@ -159,9 +171,17 @@ def spherical_conformal_map(V, F, *, max_iterations: int = 5, tolerance: float =
     radius : float
         ``r`` of Alg. 4.2: after the inversion, vertices with ``|h| < r`` are re-solved.
         The paper uses 1.2; 1.5 gave lower angle distortion on our meshes.
-    mobius : bool
-        Apply the Möbius normalisation of :mod:`meshparam.maps.mobius` at the end (keeps
-        conformality, lowers the discrete distortion).
+    mobius : {"area", "angle", "none"} or bool
+        The Möbius normalisation of :mod:`meshparam.maps.mobius` at the end (keeps conformality,
+        lowers the discrete distortion): ``"area"`` (or True) moves the area-weighted barycentre to
+        the centre; ``"angle"`` then searches the Möbius map of least mean angle distortion (0.2-0.5 s
+        more on 100K faces; bulldog_100k 1.0246 -> 1.0231 deg); ``"none"`` (or False) skips it.
+    laplacian : {"cotangent", "intrinsic_delaunay"}
+        ``"cotangent"``: (4.2) on the mesh's own edges, as in the paper. ``"intrinsic_delaunay"``: the
+        cotangent Laplacian of the mesh's intrinsic Delaunay triangulation (libigl; about 0.1 s more
+        on 100K faces), whose edge weights are never negative; lower angle distortion where the mesh
+        has obtuse triangles (bulldog_100k 1.0204 deg, lion_100k 1.2706 deg against 1.0246 and
+        1.2778), the same map on a Delaunay mesh.
     repair : bool
         Unfold any folded face with :func:`meshparam.bijectivity.repair_sphere_folds`.
     solver : {"auto", "cholmod", "scipy"}
@@ -208,12 +228,18 @@ def spherical_conformal_map(V, F, *, max_iterations: int = 5, tolerance: float =
     """
     t0 = time.perf_counter()
     V, F, Vn, orientation = prepare_surface(V, F, validate=validate, name=name)
+    if laplacian not in ("cotangent", "intrinsic_delaunay"):
+        raise ValueError(f"laplacian must be 'cotangent' or 'intrinsic_delaunay', got {laplacian!r}")
+    if mobius not in (True, False, "area", "angle", "none"):
+        raise ValueError(f"mobius must be 'area', 'angle', 'none' (or True, False), got {mobius!r}")
+    mobius = {True: "area", False: False, "none": False}.get(mobius, mobius)
     be = pick_backend(backend, F.shape[0])
     timings = {"prepare": time.perf_counter() - t0}
     history = []
-    U, _, _, flipped = conformal_core(V, F, Vn, orientation, max_iterations=max_iterations, tolerance=tolerance,
-                                      radius=radius, mobius=mobius, solver=solver, history=history,
-                                      timings=timings, backend=be)
+    U, _, dsolver, flipped = conformal_core(V, F, Vn, orientation, max_iterations=max_iterations,
+                                            tolerance=tolerance, radius=radius, mobius=mobius, solver=solver,
+                                            history=history, timings=timings, backend=be, weights=laplacian)
+    timings["factorization"] = dsolver.factor_seconds
     repaired = 0
     if repair and folded_faces(U, F, orientation=orientation).size:
         t = time.perf_counter()
@@ -231,6 +257,8 @@ def spherical_conformal_map(V, F, *, max_iterations: int = 5, tolerance: float =
 
     res = MapResult(U=U, method="conformal", energy_history=history, iterations=len(history) - 1,
                     timings=timings, repaired_faces=repaired, orientation_flipped=flipped,
-                    info={"backend": be.describe()})
+                    info={"backend": be.describe(), "factorizations": dsolver.factorizations,
+                          "laplacian": laplacian, "mobius": mobius,
+                          "best_angles": laplacian == "intrinsic_delaunay" and mobius == "angle"})
     res.metrics = sphere_distortion(V, F, U)
     return res

@@ -124,6 +124,8 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
     be = pick_backend(backend, F.shape[0] * (1 + (max_iterations if method == "paper" else sem_iterations_max)))
     timings = {"prepare": time.perf_counter() - t0}
     cem_history = []
+    spent = (0, 0.0)  # factorizations and their seconds in a discarded conformal start
+    stats = {"factorizations": 0, "factor_seconds": 0.0}  # those of the Gauss-Newton refinement
     cem_its = 5 if method == "paper" else cem_iterations
     U, pattern, dsolver, _ = conformal_core(V, F, Vn, orientation, max_iterations=cem_its, tolerance=1e-6, radius=1.5,
                                             mobius=True, solver=solver, history=cem_history, timings=timings,
@@ -146,6 +148,7 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
             # combination map instead; the equiareal steps do not depend on the start's weights
             log.info("%s: conformal start folds %d faces; using a uniform-weight start", name, left)
             cem_history.clear()
+            spent = (dsolver.factorizations, dsolver.factor_seconds)
             U, pattern, dsolver, _ = conformal_core(V, F, Vn, orientation, max_iterations=cem_its, tolerance=1e-6,
                                                     radius=1.5, mobius=True, solver=solver, history=cem_history,
                                                     timings=timings, weights="uniform", pattern=pattern)
@@ -162,7 +165,7 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
         t = time.perf_counter()
         U, n_gn = refine_equiareal(U, F, source_areas, pattern, orientation=orientation,
                                    max_iterations=max_iterations, regularization=regularization,
-                                   area_tolerance=area_tolerance, solver=solver, history=history)
+                                   area_tolerance=area_tolerance, solver=solver, history=history, stats=stats)
         timings["gauss_newton"] = time.perf_counter() - t
     check_finite(U, "SEM")
     U, flipped = orient_like_source(U, F, orientation)
@@ -181,6 +184,7 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
             raise NumericalError(f"{name}: {left} folded faces remain after the bijectivity repair "
                                  f"(of {rep}); the equiareal map is not bijective")
     check_sphere_image(U, F, f"{name}: equiareal map")
+    timings["factorization"] = spent[1] + dsolver.factor_seconds + stats["factor_seconds"]
     timings["total"] = time.perf_counter() - t0
     if not return_result:
         return U
@@ -189,6 +193,7 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
     res = MapResult(U=U, method=f"equiareal-{method}", energy_history=history, iterations=n_sem + n_gn,
                     timings=timings, repaired_faces=repaired, orientation_flipped=flipped,
                     info={"sem_iterations": n_sem, "gauss_newton_iterations": n_gn,
-                          "cem_iterations": len(cem_history) - 1, "backend": be.describe()})
+                          "cem_iterations": len(cem_history) - 1, "backend": be.describe(),
+                          "factorizations": spent[0] + dsolver.factorizations + stats["factorizations"]})
     res.metrics = sphere_distortion(V, F, U)
     return res

@@ -12,6 +12,7 @@ the residual and the stopping rules that both refinements share.
 from __future__ import annotations
 
 import logging
+import time
 
 import numpy as np
 import scipy.sparse as sp
@@ -135,6 +136,9 @@ class BlockSystem:
         self._indices, self._indptr = probe.indices, probe.indptr
         self.backend = resolve_solver(solver)
         self._symbolic = None
+        #: numeric factorizations done and the seconds spent in them and in the symbolic analysis
+        self.factorizations = 0
+        self.factor_seconds = 0.0
 
     def blocks(self, J: np.ndarray, w: np.ndarray, smoothing: np.ndarray, mu: float):
         """Ambient blocks ``sum_e w_e J_e J_e^T + mu' L (x) I_b``, shape (nnz, b, b) (row, col).
@@ -161,6 +165,7 @@ class BlockSystem:
         H = sp.csc_matrix((blocks.transpose(0, 2, 1).reshape(-1)[self._perm], self._indices, self._indptr),
                           shape=(b * n, b * n))
         r = rhs.reshape(-1)
+        t0 = time.perf_counter()
         if self.backend == "cholmod":
             from sksparse.cholmod import CholmodError
 
@@ -173,11 +178,15 @@ class BlockSystem:
                     self._symbolic.cholesky_inplace(H)
             except CholmodError as exc:
                 raise NumericalError(f"{what}: system not positive definite ({exc})") from exc
+            self.factor_seconds += time.perf_counter() - t0
             y = self._symbolic(r)
         else:
             import scipy.sparse.linalg as spla
 
-            y = spla.splu(H.tocsc()).solve(r)
+            lu = spla.splu(H.tocsc())
+            self.factor_seconds += time.perf_counter() - t0
+            y = lu.solve(r)
+        self.factorizations += 1
         if not np.all(np.isfinite(y)):
             raise NumericalError(f"{what}: non-finite step")
         return y.reshape(n, b)

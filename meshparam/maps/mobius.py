@@ -84,3 +84,62 @@ def mobius_balance(U: np.ndarray, F: np.ndarray, weights: np.ndarray, *, tol: fl
             break
         t, c, J = tn, cn, Jn
     return ball_translation(U, t) if t.any() else U
+
+
+#: Faces sampled (evenly spaced) by :func:`mobius_minimize_angles`; its objective on them is within
+#: 0.001 deg of the full mean on the 100K-face dev meshes.
+ANGLE_SAMPLE = 10000
+#: Evaluations of the objective allowed to the Nelder-Mead search.
+ANGLE_EVALUATIONS = 150
+
+
+def mobius_minimize_angles(V: np.ndarray, F: np.ndarray, U: np.ndarray, *, sample: int = ANGLE_SAMPLE,
+                           max_evaluations: int = ANGLE_EVALUATIONS) -> np.ndarray:
+    """The Möbius map of the sphere map ``U`` whose chordal triangles have the least mean angle distortion.
+
+    Every Möbius transformation keeps a conformal map conformal; the discrete angle distortion of the
+    chordal triangles, the measure of Sec. 6, does depend on it. Starting from ``U`` (usually area
+    balanced, :func:`mobius_balance`), a Nelder-Mead search over the translation ``c`` of
+    :func:`ball_translation` minimises the mean ``|angle in U - angle in V|`` on ``sample`` evenly
+    spaced faces; the result is kept only if it lowers the mean over all faces. Rotations change
+    nothing, so three parameters suffice. Measured on bulldog_100k: 1.0246 -> 1.0231 deg, on the
+    intrinsic Delaunay CEM 1.0205 -> 1.0193 deg, in 0.2-0.5 s.
+
+    Parameters
+    ----------
+    V : (n, 3) float array
+        Source vertices.
+    F : (m, 3) int array
+    U : (n, 3) float array on the unit sphere
+
+    Returns
+    -------
+    (n, 3) float array on the unit sphere (``U`` itself when nothing better is found)
+    """
+    from scipy.optimize import minimize
+
+    from ..geometry import corner_angles
+
+    step = max(1, F.shape[0] // max(int(sample), 1))
+    Fs = F[::step]
+    used, Fl = np.unique(Fs, return_inverse=True)
+    Fl = Fl.reshape(Fs.shape)
+    Us = U[used]
+    source = corner_angles(V[used], Fl)
+
+    def objective(c):
+        if c @ c >= 0.81:
+            return np.inf
+        return float(np.abs(corner_angles(ball_translation(Us, c), Fl) - source).mean())
+
+    start = objective(np.zeros(3))
+    res = minimize(objective, np.zeros(3), method="Nelder-Mead",
+                   options={"maxfev": int(max_evaluations), "xatol": 1e-5, "fatol": 1e-9,
+                            "initial_simplex": np.vstack([np.zeros(3), 0.02 * np.eye(3)])})
+    if not (res.fun < start) or not res.x.any():
+        return U
+    Un = ball_translation(U, res.x)
+    full = corner_angles(V, F)
+    if np.abs(corner_angles(Un, F) - full).mean() < np.abs(corner_angles(U, F) - full).mean():
+        return Un
+    return U
