@@ -33,8 +33,9 @@ from meshparam.validation import validate_surface
 path, method, repeat = sys.argv[1], sys.argv[2], int(sys.argv[3])
 t = time.perf_counter(); V, F = read_surface(path); t_read = time.perf_counter() - t
 t = time.perf_counter(); validate_surface(V, F, name=path); t_val = time.perf_counter() - t
-fn = mp.spherical_conformal_map if method == "conformal" else mp.spherical_area_preserving_map
-kw = {} if method == "conformal" else {"method": method.split("-", 1)[1]}
+fn = mp.spherical_conformal_map if method.startswith("conformal") else mp.spherical_area_preserving_map
+kw = ({} if method == "conformal" else {"laplacian": "intrinsic_delaunay", "mobius": "angle"}
+      if method == "conformal-best" else {"method": method.split("-", 1)[1]})
 fn(V, F, validate=False, **kw)  # warm-up run (imports, first-touch page faults)
 runs = [fn(V, F, validate=False, return_result=True, **kw) for _ in range(repeat)]
 times = sorted(r.timings["total"] for r in runs)
@@ -51,7 +52,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("meshes", nargs="*", default=CLEAN)
     ap.add_argument("--methods", default="conformal,equiareal-refined",
-                    help="comma list of conformal, equiareal-refined, equiareal-paper")
+                    help="comma list of conformal, conformal-best (--best-angles: intrinsic Delaunay "
+                         "Laplacian, angle Möbius), equiareal-refined, equiareal-paper")
     ap.add_argument("--repeat", type=int, default=3, help="timed runs per case (after one warm-up run)")
     ap.add_argument("--json", help="also write all rows to this file")
     args = ap.parse_args(argv)

@@ -220,7 +220,7 @@ def intrinsic_delaunay(V: np.ndarray, F: np.ndarray):
     ``LaplacianPattern(F_i, n).assemble_data(W_i)``. On a Delaunay mesh this is ``F`` and the
     weights of (4.2). Its Laplacian has no negative edge weight (the cotangent sums of a Delaunay
     triangulation are >= 0), so the harmonic maps of CEM stay closer to conformal on meshes with
-    obtuse triangles (measured: bulldog_100k 1.0204 deg against 1.0246 deg with (4.2)).
+    obtuse triangles (measured: bulldog_100k 1.0205 deg against 1.0246 deg with (4.2)).
     """
     import igl
 

@@ -86,8 +86,9 @@ def mobius_balance(U: np.ndarray, F: np.ndarray, weights: np.ndarray, *, tol: fl
     return ball_translation(U, t) if t.any() else U
 
 
-#: Faces sampled (evenly spaced) by :func:`mobius_minimize_angles`; its objective on them is within
-#: 0.001 deg of the full mean on the 100K-face dev meshes.
+#: Faces sampled (evenly spaced) by :func:`mobius_minimize_angles`. The mean on them is off the full mean
+#: by up to 0.03 deg, but its minimiser is nearly the same: 10K and 20K samples end at the same 1.0193 deg
+#: on bulldog_100k and 1.2700 / 1.2699 deg on lion_100k (intrinsic Delaunay CEM).
 ANGLE_SAMPLE = 10000
 #: Evaluations of the objective allowed to the Nelder-Mead search.
 ANGLE_EVALUATIONS = 150
