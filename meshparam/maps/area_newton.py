@@ -22,7 +22,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..bijectivity import face_dets, folded_faces
-from ..geometry import face_areas
+from ..geometry import corner_edges, cross_columns, dot_columns, element_columns, face_areas
 from ..laplacian import LaplacianPattern, cotangent_corner_weights
 from ..solvers import SolverName
 from .gauss_newton import (CLIP_START, BlockSystem, damp_until_valid, descend, element_gradient,
@@ -77,6 +77,7 @@ class SphereAreaGaussNewton:
         self.mu = regularization
         self.clip = CLIP_START
         self.system = BlockSystem(pattern, pattern.face_pair_positions(), 2, solver=solver)
+        self._FT = np.ascontiguousarray(np.asarray(F).T)
 
     def direction(self, U: np.ndarray) -> np.ndarray:
         """Gauss-Newton displacement (n, 3), tangent to the sphere at each vertex.
@@ -86,15 +87,25 @@ class SphereAreaGaussNewton:
         was measured: it cost more iterations than it saved.)
         """
         F, s = self.F, self.s
-        p = [U[F[:, k]] for k in range(3)]
-        N = np.cross(p[1] - p[0], p[2] - p[0])
-        a = np.maximum(0.5 * np.sqrt(np.einsum("ij,ij->i", N, N)), 1e-300)
-        nh = N / (2.0 * a[:, None])
-        grads = [0.5 * np.cross(nh, p[2] - p[1]), 0.5 * np.cross(nh, p[0] - p[2]), 0.5 * np.cross(nh, p[1] - p[0])]
+        FT = self._FT
+        # per-face columns (geometry.element_columns): 4x faster than np.cross on (m, 3) rows
+        p = element_columns(U, FT)
+        e1, e2 = corner_edges(p)
+        N = cross_columns(e1, e2)
+        twice = np.sqrt(dot_columns(N, N))
+        a = np.maximum(0.5 * twice, 1e-300)
+        nh = [c / (2.0 * a) for c in N]
         T1, T2 = tangent_frames(U)
-        # J_t = grad(a_t) / a_t in the tangent frames of the corners, (m, 3, 2)
-        J = np.stack([np.stack([np.einsum("ij,ij->i", g, T[F[:, k]]) for T in (T1, T2)], axis=1)
-                      for k, g in enumerate(grads)], axis=1) / a[:, None, None]
+        t1, t2 = element_columns(T1, FT), element_columns(T2, FT)
+        # J_t = grad(a_t) / a_t in the tangent frames of the corners, (m, 3, 2), with
+        # grad_k(a_t) = (n_t x (p_{k+2} - p_{k+1})) / 2
+        J = np.empty((F.shape[0], 3, 2))
+        for k in range(3):
+            q, r = p[(k + 1) % 3], p[(k + 2) % 3]
+            g = cross_columns(nh, [r[i] - q[i] for i in range(3)])
+            J[:, k, 0] = dot_columns(g, t1[k])
+            J[:, k, 1] = dot_columns(g, t2[k])
+        J *= (0.5 / a)[:, None, None]
         logr = np.log((a / a.sum()) / (s / s.sum()))
         w = s / s.sum()
         rhs = -element_gradient(F, J, w * np.clip(logr, -self.clip, self.clip), self.P.n)

@@ -181,7 +181,8 @@ def spherical_conformal_map(V, F, *, max_iterations: int = 5, tolerance: float =
         cotangent Laplacian of the mesh's intrinsic Delaunay triangulation (libigl; about 0.1 s more
         on 100K faces), whose edge weights are never negative; lower angle distortion where the mesh
         has obtuse triangles (bulldog_100k 1.0205 deg, lion_100k 1.2706 deg against 1.0246 and
-        1.2778), the same map on a Delaunay mesh.
+        1.2778), the same map on a Delaunay mesh. It is assembled on the host (``backend`` serves
+        (4.2) only).
     repair : bool
         Unfold any folded face with :func:`meshparam.bijectivity.repair_sphere_folds`.
     solver : {"auto", "cholmod", "scipy"}
