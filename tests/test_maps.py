@@ -236,3 +236,54 @@ def test_best_angle_options_on_the_icosphere_and_spot(ico3):
         mp.spherical_conformal_map(V, F, laplacian="uniform")
     with pytest.raises(ValueError, match="mobius"):
         mp.spherical_conformal_map(V, F, mobius="volume")
+
+
+def test_extreme_start_damped_warm_up_knight():
+    """The knight's conformal map crushes faces to 1e-7 of their share, and the first (4.10) step folds:
+    from such an extreme start the warm-up is damped locally (fold-free) instead of refused. The refined
+    map stays fold-free and far closer to equiareal than without warm-up (SD 2.63 before this rule)."""
+    from meshparam.maps import equiareal
+
+    V, F = load("knight_1k.off")
+    refined = mp.spherical_area_preserving_map(V, F, return_result=True)
+    assert refined.info["sem_iterations"] >= 1
+    assert refined.metrics["folded_faces"] == 0
+    assert refined.metrics["area_ratio_sd"] < 1.0
+    # the rule only acts on extreme starts: the bunny's third step still ends its warm-up
+    bunny = mp.spherical_area_preserving_map(*load("bunny_7k.off"), return_result=True)
+    assert bunny.info["sem_iterations"] == 2
+
+
+def test_tutte_start_when_the_iterated_starts_fold(monkeypatch):
+    """If the conformal and the uniform-weight starts both keep folds after the repair (seen on an fTetWild
+    knight's boundary), SEM starts from the uniform-weight initial map alone (a Tutte embedding) and ends
+    fold-free; if that folds too, a NumericalError names all three."""
+    from meshparam.errors import NumericalError
+    from meshparam.maps import equiareal
+
+    real_core, real_repair = equiareal.conformal_core, equiareal.repair_sphere_folds
+    calls = []
+
+    def core(*args, **kw):
+        calls.append((kw.get("weights", "cotangent"), kw["max_iterations"]))
+        U, *rest = real_core(*args, **kw)
+        if kw["max_iterations"] > 0 or FOLD_ALL:
+            U = U.copy()
+            U[:, 2] *= -1.0  # a mirrored map: every face folded
+        return (U, *rest)
+
+    def repair(Vn, F, U, orientation):
+        return (U, 0) if folded_faces(U, F, orientation=orientation).size == F.shape[0] else real_repair(
+            Vn, F, U, orientation=orientation)
+
+    monkeypatch.setattr(equiareal, "conformal_core", core)
+    monkeypatch.setattr(equiareal, "repair_sphere_folds", repair)
+    V, F = load("spot.obj")
+    FOLD_ALL = False
+    res = mp.spherical_area_preserving_map(V, F, return_result=True)
+    assert calls == [("cotangent", 2), ("uniform", 2), ("uniform", 0)]
+    assert res.metrics["folded_faces"] == 0 and res.metrics["area_ratio_sd"] < 0.05
+    calls.clear()
+    FOLD_ALL = True
+    with pytest.raises(NumericalError, match="Tutte"):
+        mp.spherical_area_preserving_map(V, F)

@@ -12,13 +12,21 @@ from ..errors import NumericalError
 from ..geometry import face_areas
 from ..laplacian import stretch_corner_weights
 from ..solvers import SolverName
-from .area_newton import normalized_stretch_energy, refine_equiareal
+from .area_newton import fold_free_step, normalized_stretch_energy, refine_equiareal
+from .gauss_newton import vertex_element_incidence
 from .common import check_finite, check_sphere_image, orient_like_source, pick_backend, prepare_surface
 from .conformal import conformal_core
 from .result import MapResult
 from .stereographic import inverse_stereographic, inversion, outer_set, stereographic
 
 log = logging.getLogger(__name__)
+
+
+#: A normalised stretch energy above this (area-ratio variance above 1) marks an extreme start for the
+#: warm-up of :func:`sem_iterations`: its folding steps are damped instead of refused, and it runs past
+#: its usual count, up to :data:`EXTREME_ITERATIONS`, while the energy stays above it.
+EXTREME_ENERGY = 2.0
+EXTREME_ITERATIONS = 12
 
 
 def sem_iterations(Vn, F, pattern, dsolver, U, *, source_areas, orientation, max_iterations, tolerance, radius,
@@ -28,15 +36,23 @@ def sem_iterations(Vn, F, pattern, dsolver, U, *, source_areas, orientation, max
     Each iteration builds the stretch Laplacian (4.9) of the current image, inverts the
     stereographic coordinates, and re-solves the vertices with ``|h| < r``. A step whose
     normalised stretch energy rises is undone and ends the loop; with ``stop_on_fold`` a
-    step that folds a face is undone too. Returns the map (orientation of ``U``) and the
-    number of accepted iterations.
+    step that folds a face is undone too, except from an extreme start (energy above
+    :data:`EXTREME_ENERGY`, e.g. the knight's conformal map, area ratios 1e-7 to 28): the step is
+    then damped locally until it folds nothing (:func:`meshparam.maps.area_newton.fold_free_step`)
+    and kept if the energy falls, and the warm-up goes on past ``max_iterations`` while the energy
+    stays extreme (knight_1k: SD 2.63 -> 0.86 after the refinement). Returns the map (orientation
+    of ``U``) and the number of accepted iterations.
     """
     s = source_areas
     h = stereographic(U)
     E = normalized_stretch_energy(U, F, s)
     parity = 1.0
     accepted = 0
-    for _ in range(max_iterations):
+    incidence = None
+    flip = np.array([1.0, 1.0, -1.0])
+    for k in range(max(max_iterations, EXTREME_ITERATIONS if stop_on_fold else 0)):
+        if k >= max_iterations and E <= EXTREME_ENERGY:
+            break
         data = (backend.surface_stretch_laplacian_data(pattern, Vn, F, U) if backend is not None
                 else pattern.assemble_data(stretch_corner_weights(Vn, F, U)))
         hi = inversion(h)
@@ -49,8 +65,21 @@ def sem_iterations(Vn, F, pattern, dsolver, U, *, source_areas, orientation, max
             log.debug("SEM: energy rose (%.8g -> %.8g); step undone", E, En)
             break
         if stop_on_fold and folded_faces(Un, F, orientation=-parity * orientation).size:
-            log.debug("SEM: step folds faces; step undone")
-            break
+            if E <= EXTREME_ENERGY:
+                log.debug("SEM: step folds faces; step undone")
+                break
+            # the start is extreme: damp the step (in U's frame) until it folds nothing
+            if incidence is None:
+                incidence = vertex_element_incidence(F, U.shape[0])
+            D, _ = fold_free_step(U, Un * flip - U, F, parity * orientation, incidence=incidence)
+            Xn = U + D
+            Xn /= np.linalg.norm(Xn, axis=1, keepdims=True)
+            En = normalized_stretch_energy(Xn, F, s)
+            if not En < E:
+                log.debug("SEM: damped step does not lower the energy; stopping")
+                break
+            Un = Xn * flip  # the frame of the next inversion
+            hn = stereographic(Un)
         parity = -parity
         delta = E - En
         h, U, E = hn, Un, En
@@ -143,21 +172,28 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
     else:
         U, repaired = repair_sphere_folds(Vn, F, U, orientation=orientation)
         left = folded_faces(U, F, orientation=orientation).size
-        if left:
-            # the conformal factor underflowed (long protrusions): start from the convex
-            # combination map instead; the equiareal steps do not depend on the start's weights
-            log.info("%s: conformal start folds %d faces; using a uniform-weight start", name, left)
+        # the conformal factor underflowed (long protrusions) or negative cotangent weights folded the
+        # harmonic map: start from the convex combination map instead (the equiareal steps do not depend
+        # on the start's weights), and if its (4.4) iterations fold too, from its initial map alone: a
+        # Tutte embedding of the mesh in a triangle, bijective (seen on an fTetWild knight's boundary,
+        # where both iterated starts leave 4-6 folds that the repair cannot remove)
+        for its in (cem_its, 0):
+            if not left:
+                break
+            log.info("%s: start folds %d faces; using a uniform-weight start with %d iterations of (4.4)",
+                     name, left, its)
             cem_history.clear()
-            spent = (dsolver.factorizations, dsolver.factor_seconds)
-            U, pattern, dsolver, _ = conformal_core(V, F, Vn, orientation, max_iterations=cem_its, tolerance=1e-6,
+            spent = (spent[0] + dsolver.factorizations, spent[1] + dsolver.factor_seconds)
+            U, pattern, dsolver, _ = conformal_core(V, F, Vn, orientation, max_iterations=its, tolerance=1e-6,
                                                     radius=1.5, mobius=True, solver=solver, history=cem_history,
                                                     timings=timings, weights="uniform", pattern=pattern)
             history[0] = normalized_stretch_energy(U, F, source_areas)
             U, rep = repair_sphere_folds(Vn, F, U, orientation=orientation)
             repaired += rep
-            if folded_faces(U, F, orientation=orientation).size:
-                raise NumericalError(f"{name}: the conformal and the uniform-weight starts both have "
-                                     f"folded faces that the repair could not remove")
+            left = folded_faces(U, F, orientation=orientation).size
+        if left:
+            raise NumericalError(f"{name}: the conformal start, the uniform-weight start and its Tutte "
+                                 f"embedding all have folded faces that the repair could not remove ({left})")
         U, n_sem = sem_iterations(Vn, F, pattern, dsolver, U, source_areas=source_areas, orientation=orientation,
                                   max_iterations=sem_iterations_max, tolerance=tolerance, radius=radius,
                                   stop_on_fold=True, history=history, backend=be)
