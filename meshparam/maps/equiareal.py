@@ -71,7 +71,10 @@ def sem_iterations(Vn, F, pattern, dsolver, U, *, source_areas, orientation, max
             # the start is extreme: damp the step (in U's frame) until it folds nothing
             if incidence is None:
                 incidence = vertex_element_incidence(F, U.shape[0])
-            D, _ = fold_free_step(U, Un * flip - U, F, parity * orientation, incidence=incidence)
+            D, ok = fold_free_step(U, Un * flip - U, F, parity * orientation, incidence=incidence)
+            if not ok:
+                log.debug("SEM: the damped step still folds faces; stopping")
+                break
             Xn = U + D
             Xn /= np.linalg.norm(Xn, axis=1, keepdims=True)
             En = normalized_stretch_energy(Xn, F, s)
