@@ -34,8 +34,9 @@ path, method, repeat = sys.argv[1], sys.argv[2], int(sys.argv[3])
 t = time.perf_counter(); V, F = read_surface(path); t_read = time.perf_counter() - t
 t = time.perf_counter(); validate_surface(V, F, name=path); t_val = time.perf_counter() - t
 fn = mp.spherical_conformal_map if method.startswith("conformal") else mp.spherical_area_preserving_map
-kw = ({} if method == "conformal" else {"laplacian": "intrinsic_delaunay", "mobius": "angle"}
-      if method == "conformal-best" else {"method": method.split("-", 1)[1]})
+from meshparam.maps.conformal import BEST_ANGLES
+kw = ({} if method == "conformal" else BEST_ANGLES if method == "conformal-best"
+      else {"method": method.split("-", 1)[1]})
 fn(V, F, validate=False, **kw)  # warm-up run (imports, first-touch page faults)
 runs = [fn(V, F, validate=False, return_result=True, **kw) for _ in range(repeat)]
 times = sorted(r.timings["total"] for r in runs)

@@ -117,11 +117,12 @@ def sphere_report(src: Path, out: Path | None, V, F, info, result, *, method: st
 def _map(V, F, *, method: str, algorithm: str, solver: str, name: str, console: Console, backend: str = "auto",
          best_angles: bool = False):
     from . import spherical_area_preserving_map, spherical_conformal_map
+    from .maps.conformal import BEST_ANGLES
 
     console.progress(f"mapping: {_method_label(method, algorithm, solver)}{', best angles' if best_angles else ''} ...")
     t = time.perf_counter()
     if method == "conformal":
-        quality = {"laplacian": "intrinsic_delaunay", "mobius": "angle"} if best_angles else {}
+        quality = BEST_ANGLES if best_angles else {}
         result = spherical_conformal_map(V, F, solver=solver, backend=backend, validate=False, name=name,
                                          return_result=True, **quality)
     else:

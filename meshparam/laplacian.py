@@ -36,10 +36,15 @@ def cotangents(V: np.ndarray, F: np.ndarray, *, clamp: float = COT_CLAMP) -> np.
         if crn is None:
             cr = cross_columns(a, b)
             crn = np.sqrt(dot_columns(cr, cr))  # twice the area, the same at every corner
+    return _guarded(out, crn, clamp)
+
+
+def _guarded(dots: np.ndarray, twice_area: np.ndarray, clamp: float) -> np.ndarray:
+    """Cotangents ``dots / twice_area`` per corner with the guards of :func:`cotangents`: a degenerate
+    face gets zeros, a face with a cotangent above ``clamp`` has all three scaled down together."""
     with np.errstate(divide="ignore", invalid="ignore"):
-        out /= crn[:, None]
-    bad = ~np.all(np.isfinite(out), axis=1)
-    out[bad] = 0.0
+        out = dots / twice_area[:, None]
+    out[~np.all(np.isfinite(out), axis=1)] = 0.0
     big = np.abs(out).max(axis=1)
     scale = np.where(big > clamp, clamp / np.maximum(big, 1e-300), 1.0)
     return out * scale[:, None]
@@ -89,7 +94,7 @@ class LaplacianPattern:
     def _twinned(self, I, J):
         """Positions on a closed manifold mesh, where every half-edge ``(i, j)`` appears once and so
         does its twin ``(j, i)``: the entries are exactly the half-edges and the diagonal, placed by
-        SciPy's counting sort (14 ms against 39 ms for ``np.unique`` on 100K faces). Returns None when
+        SciPy's counting sort (13 ms against 30 ms for :meth:`_general`'s ``np.unique`` on 100K faces). Returns None when
         the mesh is not like that (open, non-manifold, duplicate faces); :meth:`_general` then builds it.
         """
         n, e = self.n, I.size
@@ -226,17 +231,9 @@ def intrinsic_delaunay(V: np.ndarray, F: np.ndarray):
 
     _, lengths, F_i = igl.intrinsic_delaunay_cotmatrix(np.ascontiguousarray(V, dtype=np.float64),
                                                        np.ascontiguousarray(F, dtype=np.int64))
-    # libigl: lengths[:, k] is the edge opposite corner k
+    # libigl: lengths[:, k] is the edge opposite corner k; cot = (b^2 + c^2 - a^2) / (4 area)
     sq = lengths * lengths
     a, b, c = lengths[:, 0], lengths[:, 1], lengths[:, 2]
-    prod = (a + b + c) * (-a + b + c) * (a - b + c) * (a + b - c)
-    area4 = np.sqrt(np.maximum(prod, 0.0))  # 4 * area (Heron)
-    W = np.empty(lengths.shape)
-    for k in range(3):
-        W[:, k] = (sq[:, (k + 1) % 3] + sq[:, (k + 2) % 3] - sq[:, k])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        W = 0.5 * W / area4[:, None]
-    W[~np.all(np.isfinite(W), axis=1)] = 0.0
-    big = np.abs(W).max(axis=1)
-    scale = np.where(big > 0.5 * COT_CLAMP, 0.5 * COT_CLAMP / np.maximum(big, 1e-300), 1.0)
-    return np.asarray(F_i, dtype=np.int64), W * scale[:, None]
+    area4 = np.sqrt(np.maximum((a + b + c) * (-a + b + c) * (a - b + c) * (a + b - c), 0.0))  # Heron
+    dots = np.stack([sq[:, (k + 1) % 3] + sq[:, (k + 2) % 3] - sq[:, k] for k in range(3)], axis=1)
+    return np.asarray(F_i, dtype=np.int64), 0.5 * _guarded(dots, area4, COT_CLAMP)

@@ -5,7 +5,7 @@ import pytest
 import meshparam as mp
 from meshparam.bijectivity import folded_faces
 from meshparam.geometry import signed_volume
-from meshparam.metrics import sphere_distortion
+from meshparam.metrics import angle_distortion, sphere_distortion
 
 from conftest import icosphere, load
 
@@ -228,7 +228,6 @@ def test_best_angle_options_on_the_icosphere_and_spot(ico3):
         assert r.metrics["folded_faces"] == 0 and r.metrics["radius_error_max"] < 1e-9
         assert signed_volume(r.U, F) * signed_volume(V, F) > 0
     U = base.U
-    from meshparam.metrics import angle_distortion
     Un = mobius_minimize_angles(V, F, U)
     assert angle_distortion(V, F, Un).mean() <= angle_distortion(V, F, U).mean()
     assert np.abs(np.linalg.norm(Un, axis=1) - 1).max() < 1e-12
@@ -242,8 +241,6 @@ def test_extreme_start_damped_warm_up_knight():
     """The knight's conformal map crushes faces to 1e-7 of their share, and the first (4.10) step folds:
     from such an extreme start the warm-up is damped locally (fold-free) instead of refused. The refined
     map stays fold-free and far closer to equiareal than without warm-up (SD 2.63 before this rule)."""
-    from meshparam.maps import equiareal
-
     V, F = load("knight_1k.off")
     refined = mp.spherical_area_preserving_map(V, F, return_result=True)
     assert refined.info["sem_iterations"] >= 1

@@ -25,6 +25,9 @@ COLLAPSE_FRACTION = 1e-3
 #: A CEM step that shrinks the chordal image area below this fraction of the previous one is a
 #: collapse (seen on a sphere-like input with faces of area 1e-13), and is undone.
 STEP_COLLAPSE_FRACTION = 0.25
+#: The options of ``--best-angles`` (CLI) and ``--methods conformal-best`` (benchmark): the intrinsic
+#: Delaunay Laplacian and the Möbius normalisation of least angle distortion.
+BEST_ANGLES = {"laplacian": "intrinsic_delaunay", "mobius": "angle"}
 
 
 def image_area(U: np.ndarray, F: np.ndarray) -> float:
@@ -233,12 +236,13 @@ def spherical_conformal_map(V, F, *, max_iterations: int = 5, tolerance: float =
         raise ValueError(f"laplacian must be 'cotangent' or 'intrinsic_delaunay', got {laplacian!r}")
     if mobius not in (True, False, "area", "angle", "none"):
         raise ValueError(f"mobius must be 'area', 'angle', 'none' (or True, False), got {mobius!r}")
-    mobius = {True: "area", False: False, "none": False}.get(mobius, mobius)
+    mobius = {True: "area", False: "none"}.get(mobius, mobius)
     be = pick_backend(backend, F.shape[0])
     timings = {"prepare": time.perf_counter() - t0}
     history = []
     U, _, dsolver, flipped = conformal_core(V, F, Vn, orientation, max_iterations=max_iterations,
-                                            tolerance=tolerance, radius=radius, mobius=mobius, solver=solver,
+                                            tolerance=tolerance, radius=radius, mobius=mobius != "none" and mobius,
+                                            solver=solver,
                                             history=history, timings=timings, backend=be, weights=laplacian)
     timings["factorization"] = dsolver.factor_seconds
     repaired = 0
@@ -260,6 +264,6 @@ def spherical_conformal_map(V, F, *, max_iterations: int = 5, tolerance: float =
                     timings=timings, repaired_faces=repaired, orientation_flipped=flipped,
                     info={"backend": be.describe(), "factorizations": dsolver.factorizations,
                           "laplacian": laplacian, "mobius": mobius,
-                          "best_angles": laplacian == "intrinsic_delaunay" and mobius == "angle"})
+                          "best_angles": {"laplacian": laplacian, "mobius": mobius} == BEST_ANGLES})
     res.metrics = sphere_distortion(V, F, U)
     return res

@@ -40,7 +40,7 @@ def sem_iterations(Vn, F, pattern, dsolver, U, *, source_areas, orientation, max
     :data:`EXTREME_ENERGY`, e.g. the knight's conformal map, area ratios 1e-7 to 28): the step is
     then damped locally until it folds nothing (:func:`meshparam.maps.area_newton.fold_free_step`)
     and kept if the energy falls, and the warm-up goes on past ``max_iterations`` while the energy
-    stays extreme (knight_1k: SD 2.63 -> 0.86 after the refinement). Returns the map (orientation
+    stays extreme (knight_1k: SD 2.63 -> 0.74 after the refinement). Returns the map (orientation
     of ``U``) and the number of accepted iterations.
     """
     s = source_areas

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..geometry import corner_angles
+
 
 def ball_translation(U: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Möbius map of the unit sphere moving the point ``c`` of the open ball to the origin.
@@ -118,8 +120,6 @@ def mobius_minimize_angles(V: np.ndarray, F: np.ndarray, U: np.ndarray, *, sampl
     (n, 3) float array on the unit sphere (``U`` itself when nothing better is found)
     """
     from scipy.optimize import minimize
-
-    from ..geometry import corner_angles
 
     step = max(1, F.shape[0] // max(int(sample), 1))
     Fs = F[::step]
