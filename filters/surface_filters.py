@@ -174,11 +174,11 @@ def _add_sphere_layer(ctx, result, what: str) -> dict:
 
 
 @register(preconditions=(CLOSED_GENUS0_SURFACE,))
-def generate_spherical_conformal_parametrization(ctx, *, max_iterations: Annotated[int, Range(1, 1000)] = 5,
-                                                 tolerance: Annotated[float, Positive] = 1e-6,
+def generate_spherical_conformal_parametrization(ctx, *, max_iterations: Annotated[int, Range(1, 1000)] = 50,
+                                                 tolerance: Annotated[float, Positive] = 1e-3,
                                                  radius: Annotated[float, Positive] = 1.5,
-                                                 mobius: Literal["area", "angle", "none"] = "area",
-                                                 laplacian: Literal["cotangent", "intrinsic_delaunay"] = "cotangent",
+                                                 mobius: Literal["angle", "area", "none"] = "angle",
+                                                 laplacian: Literal["intrinsic_delaunay", "cotangent"] = "intrinsic_delaunay",
                                                  repair: bool = True, solver: Solver = "auto",
                                                  backend: Backend = "auto") -> dict:
     """Map the current closed genus-0 surface onto the unit sphere, conformally (CEM, Alg. 4.1, 4.2).
@@ -188,21 +188,21 @@ def generate_spherical_conformal_parametrization(ctx, *, max_iterations: Annotat
 
     Parameters
     ----------
-    max_iterations : int, default 5
-        Iterations of (4.4) after the initial map (the paper uses 5).
-    tolerance : float, default 1e-06
-        Stop when the Dirichlet energy (4.1) decreases by less than this (the surface is scaled to
-        area 4 pi first, so it has no units).
+    max_iterations : int, default 50
+        At most this many iterations of (4.4) after the initial map (the paper uses 5); the usual
+        stop is ``tolerance``.
+    tolerance : float, default 0.001
+        Stop once two iterations in a row lower the least conformal energy (4.1 less the image
+        area) by less than this fraction; the map of least conformal energy is kept.
     radius : float, default 1.5
         ``r`` of Alg. 4.2: after the inversion, vertices with ``|h| < r`` are solved again.
-    mobius : {'area', 'angle', 'none'}, default 'area'
+    mobius : {'angle', 'area', 'none'}, default 'angle'
         Moebius normalisation at the end: the area-weighted barycentre moved to the centre
-        (``'area'``), then the search for the least mean angle distortion (``'angle'``, about 0.3 s
-        more on 100K faces), or none.
-    laplacian : {'cotangent', 'intrinsic_delaunay'}, default 'cotangent'
-        The cotangent Laplacian (4.2) of the mesh's edges, or that of its intrinsic Delaunay
-        triangulation (no negative edge weight; lower angle distortion on meshes with obtuse
-        triangles, about 0.1 s more on 100K faces).
+        (``'area'``), then the search for the least mean angle distortion (``'angle'``), or none.
+    laplacian : {'intrinsic_delaunay', 'cotangent'}, default 'intrinsic_delaunay'
+        The cotangent Laplacian of the mesh's intrinsic Delaunay triangulation (no negative edge
+        weight: fewer folds and lower angle distortion on meshes with obtuse triangles), or the
+        cotangent Laplacian (4.2) of the mesh's own edges, as in the paper.
     repair : bool, default True
         Unfold any folded face (App. B.2).
     solver : {'auto', 'cholmod', 'scipy'}, default 'auto'

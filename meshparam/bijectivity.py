@@ -7,20 +7,26 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .geometry import corner_angles, triple_products
+from .geometry import corner_angles, cross_columns, dot_columns, element_columns
 from .maps.stereographic import inverse_stereographic, stereographic
 
 log = logging.getLogger(__name__)
 
 
 def face_dets(U: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """``det(p0, p1, p2)`` per face, shape (m,): ``n(t) . c(t)`` of App. B.1 with ``n`` unnormalised.
+    """``n(t) . c(t)`` per face, shape (m,), App. B.1: ``n = (p1 - p0) x (p2 - p0)``, ``c`` the centroid.
 
-    (With ``c = (p0 + p1 + p2) / 3`` each of the three products ``((p1 - p0) x (p2 - p0)) . p_k``
-    equals the determinant.) Its sign does not change when the vertices are rescaled onto the
-    sphere.
+    Mathematically this is ``det(p0, p1, p2)``, but computed from the edge vectors it keeps its sign
+    for triangles far smaller than the sphere: ``p0 . (p1 x p2)`` of three nearly equal unit vectors
+    cancels to rounding noise (about 1e-16 absolute) once the edges are below ~1e-8, and reported
+    thousands of folds on maps whose limbs are compressed that far (human_man_14k: 1378 against 78).
+    Its sign does not change when the vertices are rescaled onto the sphere.
     """
-    return triple_products(U, F)
+    p0, p1, p2 = element_columns(U, np.ascontiguousarray(F.T))
+    a = [p1[i] - p0[i] for i in range(3)]
+    b = [p2[i] - p0[i] for i in range(3)]
+    n = cross_columns(a, b)
+    return dot_columns(n, [(p0[i] + p1[i] + p2[i]) / 3.0 for i in range(3)])
 
 
 def folded_faces(U: np.ndarray, F: np.ndarray, *, orientation: float = 1.0) -> np.ndarray:

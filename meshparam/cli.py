@@ -165,7 +165,8 @@ def build_parser() -> argparse.ArgumentParser:
                              "paper (Alg. 4.3 as published)")
     sphere.add_argument("--best-angles", action="store_true",
                         help="conformal only: the intrinsic Delaunay cotangent Laplacian and the Möbius "
-                             "normalisation of least angle distortion (about 0.5 s more on 100K faces)")
+                             "normalisation of least angle distortion; the default since 0.2, the flag "
+                             "is kept so that existing scripts run")
     _add_solver_options(sphere)
     sphere.add_argument("--report", metavar="R.json",
                         help="write a JSON report (sizes, seconds, iterations, distortion); '-' for stdout")

@@ -87,8 +87,14 @@ def corner_angles(V: np.ndarray, F: np.ndarray) -> np.ndarray:
 
 
 def signed_volume(V: np.ndarray, F: np.ndarray) -> float:
-    """Signed volume enclosed by a closed triangle mesh (positive when faces point outward)."""
-    return float(triple_products(V, F).sum() / 6.0)
+    """Signed volume enclosed by a closed triangle mesh (positive when faces point outward).
+
+    The vertices are centred on their mean first: at coordinates ~1e3 and an extent ~1e-6 the plain
+    sum of ``v0 . (v1 x v2)`` cancels to the wrong sign (DESIGN.md section 6).
+    """
+    used = np.unique(F) if F.size else np.zeros(0, dtype=np.int64)
+    centre = V[used].mean(axis=0) if used.size else np.zeros(3)
+    return float(triple_products(V - centre, F).sum() / 6.0)
 
 
 def normalize_surface(V: np.ndarray, F: np.ndarray, *, total_area: float = 4.0 * np.pi):

@@ -248,9 +248,9 @@ def test_unexpected_error_exit_1(tmp_path, capsys, monkeypatch, debug):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_numerically_degenerate_mesh_is_refused_without_output(tmp_path, capsys):
-    # the knight's own sphere image (faces down to 1e-13 area) makes CEM collapse: the library
-    # raises NumericalError, the CLI says so (exit 1) and writes nothing
+def test_sphere_image_of_a_mesh_maps_again(tmp_path, capsys):
+    # the knight's own sphere image (faces down to 1e-13 area) as input: it maps, honouring the
+    # contract (rows, radius, no fold), or it is refused with exit 3; never exit 1
     from meshparam import spherical_conformal_map
     from meshparam.io import read_surface, write_surface
 
@@ -258,9 +258,16 @@ def test_numerically_degenerate_mesh_is_refused_without_output(tmp_path, capsys)
     src = tmp_path / "knight_sphere.obj"
     write_surface(src, spherical_conformal_map(V, F), F)
     out = tmp_path / "out.obj"
-    assert main(["sphere", str(src), str(out), "--quiet"]) == 1
-    assert "collapsed" in capsys.readouterr().err
-    assert not out.exists()
+    code = main(["sphere", str(src), str(out), "--quiet", "--report", "-"])
+    assert code in (0, 3)
+    if code == 0:
+        rep = json.loads(capsys.readouterr().out)
+        U, G = read_surface(out)
+        assert np.array_equal(G, F) and np.abs(np.linalg.norm(U, axis=1) - 1).max() < 1e-9
+        assert rep["metrics"]["folded_faces"] == 0
+    else:
+        assert not out.exists()
+
 
 def test_failure_while_writing_leaves_nothing(tmp_path, monkeypatch):
     import meshparam.render
@@ -276,9 +283,9 @@ def test_failure_while_writing_leaves_nothing(tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []  # the mesh, already staged, was discarded too
 
 
-def test_best_angles_lowers_the_angle_distortion(tmp_path, capsys):
-    """--best-angles (intrinsic Delaunay Laplacian, Möbius of least angle distortion) on Spot: exit 0,
-    the report says so, the rows and radius contract hold and the mean angle distortion is lower."""
+def test_best_angles_is_the_default(tmp_path, capsys):
+    """--best-angles (intrinsic Delaunay Laplacian, Möbius of least angle distortion) is the default:
+    the flag is accepted, changes nothing, and the report says best_angles either way."""
     reports = {}
     for flag in ([], ["--best-angles"]):
         out = tmp_path / f"spot{len(flag)}.obj"
@@ -286,7 +293,7 @@ def test_best_angles_lowers_the_angle_distortion(tmp_path, capsys):
         reports[bool(flag)] = json.loads(capsys.readouterr().out)
         U, G = meshparam.io.read_surface(out)
         assert np.abs(np.linalg.norm(U, axis=1) - 1).max() < 1e-9
-    assert reports[True]["best_angles"] is True and reports[False]["best_angles"] is False
+    assert reports[True]["best_angles"] is True and reports[False]["best_angles"] is True
     assert reports[True]["metrics"]["folded_faces"] == 0
     assert (reports[True]["metrics"]["angle_distortion_mean_deg"]
-            < reports[False]["metrics"]["angle_distortion_mean_deg"] - 0.03)
+            == reports[False]["metrics"]["angle_distortion_mean_deg"])

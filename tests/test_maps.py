@@ -103,11 +103,20 @@ def test_paper_sem_is_worse_than_refined():
 
 def test_cem_energy_decreases_and_result_report():
     V, F = load("bunny_7k.off")
-    res = mp.spherical_conformal_map(V, F, return_result=True)
+    res = mp.spherical_conformal_map(V, F, laplacian="cotangent", mobius="none", return_result=True)
     h = np.array(res.energy_history)
-    assert np.all(np.diff(h) <= 0)
-    # the Dirichlet energy of a map to the unit sphere is at least its area, < 4 pi
-    assert h[-1] > 4 * np.pi * 0.95
+    # the conformal energy E_D - A of the start and the iterates: non-negative for the cotangent
+    # Laplacian (E_D of a triangle is at least its area), far below the start's at the end, and the
+    # map returned is the iterate of least energy
+    assert np.all(h >= -1e-9) and h.min() < 0.5 * h[0]
+    from meshparam.geometry import normalize_surface
+    from meshparam.laplacian import LaplacianPattern, cotangent_corner_weights
+    from meshparam.maps.conformal import conformal_energy
+
+    Vn = normalize_surface(V, F)[0]
+    pat = LaplacianPattern(F, V.shape[0])
+    E = conformal_energy(pat, pat.assemble_data(cotangent_corner_weights(Vn, F)), res.U, F)
+    assert np.isclose(E, h.min(), rtol=1e-6)
     rep = res.report()
     assert rep["method"] == "conformal" and rep["metrics"]["folded_faces"] == 0
     assert "total" in rep["timings_s"]
@@ -219,9 +228,9 @@ def test_best_angle_options_on_the_icosphere_and_spot(ico3):
     assert np.abs(V @ R - res.U).max() < 5e-3 and res.metrics["angle_distortion_mean_deg"] < 0.1
     assert res.info["best_angles"] is True
     V, F = load("spot.obj")
-    base = mp.spherical_conformal_map(V, F, return_result=True)
-    idt = mp.spherical_conformal_map(V, F, laplacian="intrinsic_delaunay", return_result=True)
-    best = mp.spherical_conformal_map(V, F, laplacian="intrinsic_delaunay", mobius="angle", return_result=True)
+    base = mp.spherical_conformal_map(V, F, laplacian="cotangent", mobius="area", return_result=True)
+    idt = mp.spherical_conformal_map(V, F, laplacian="intrinsic_delaunay", mobius="area", return_result=True)
+    best = mp.spherical_conformal_map(V, F, return_result=True)  # the defaults
     a = [r.metrics["angle_distortion_mean_deg"] for r in (base, idt, best)]
     assert a[2] < a[1] <= a[0] and a[2] < a[0] - 0.05
     for r in (idt, best):

@@ -14,7 +14,7 @@ from ..solvers import DirichletSolver, SolverName
 from .common import check_finite, check_sphere_image, orient_like_source, pick_backend, prepare_surface
 from .mobius import mobius_balance, mobius_minimize_angles
 from .result import MapResult
-from .stereographic import inverse_stereographic, inversion, outer_set
+from .stereographic import inverse_stereographic, inversion, outer_set, stereographic
 
 log = logging.getLogger(__name__)
 
@@ -64,8 +64,22 @@ def dirichlet_energy(data_pattern, data: np.ndarray, U: np.ndarray) -> float:
     return 0.5 * float(np.einsum("ij,ij->", U, L @ U))
 
 
+def conformal_energy(data_pattern, data: np.ndarray, U: np.ndarray, F: np.ndarray) -> float:
+    """``E_C(f) = E_D(f) - A(f)`` (eq. 4.1 less the chordal image area): zero exactly for conformal maps."""
+    return dirichlet_energy(data_pattern, data, U) - image_area(U, F)
+
+
 def cem_iterations(Vn, F, pattern, solver, L_data, *, max_iterations, tolerance, radius, history):
-    """Run Alg. 4.1 then the iteration (4.4) of Alg. 4.2; return the sphere map."""
+    """Run Alg. 4.1 then the iteration (4.4) of Alg. 4.2; return the sphere map of least conformal energy.
+
+    The initial map (4.7) is first Möbius-balanced (:func:`mobius_balance`: the area-weighted
+    barycentre of the image at the centre), so that the index set of (4.4) splits the image where its
+    area does; without it a start that covers a small cap makes the first iterate collapse or raise
+    the energy (cheburashka_13k, mushroom_23k stopped after 0 iterations). Each iterate is measured by
+    the conformal energy ``E_C = E_D - A``; the iteration stops once two iterations in a row lower the
+    least ``E_C`` by less than ``tolerance`` (relative), or after ``max_iterations``. ``history``
+    receives ``E_C`` of the start and of every iterate.
+    """
     n = Vn.shape[0]
     face = F[most_regular_face(Vn, F)]
     fixed = np.zeros(n, dtype=bool)
@@ -79,13 +93,18 @@ def cem_iterations(Vn, F, pattern, solver, L_data, *, max_iterations, tolerance,
     if area_g < COLLAPSE_FRACTION * 4 * np.pi:
         raise NumericalError(f"CEM initial map (4.7) collapsed: its image covers {area_g:.3g} "
                              f"of the sphere's 4 pi (the mesh is numerically degenerate)")
-    Eg = dirichlet_energy(pattern, L_data, g)
-    history.append(Eg)
+    g = mobius_balance(g, F, face_areas(Vn, F))
+    h = stereographic(g)
+    area_g = image_area(g, F)
+    best_E = conformal_energy(pattern, L_data, g, F)
+    best = g
+    history.append(best_E)
     # The index set B of (4.4) alternates between two regions (the inversion swaps the
     # hemispheres) and settles after the first two iterations; L_D does not change. So the
     # sets of iterations 1 and 2 are kept for all later odd and even iterations, and their
     # two factorizations serve every later step, which is then a pair of triangular solves.
     frozen = []
+    stalled = 0
     for k in range(max_iterations):
         hi = inversion(h)
         if k < 2:
@@ -95,20 +114,23 @@ def cem_iterations(Vn, F, pattern, solver, L_data, *, max_iterations, tolerance,
                          what="CEM iteration (4.4)")
         hn = X[:, 0] + 1j * X[:, 1]
         f = inverse_stereographic(hn)
-        Ef = dirichlet_energy(pattern, L_data, f)
         area_f = image_area(f, F)
-        if area_f < STEP_COLLAPSE_FRACTION * area_g:
-            log.debug("CEM: step collapses the image; step undone")
+        if not area_f >= STEP_COLLAPSE_FRACTION * area_g:
+            log.debug("CEM: step collapses the image; stopping")
             break
-        if not np.isfinite(Ef) or Ef > Eg:
-            log.debug("CEM: energy rose (%.6g -> %.6g); step undone", Eg, Ef)
+        Ef = conformal_energy(pattern, L_data, f, F)
+        if not np.isfinite(Ef):
+            log.debug("CEM: non-finite energy; stopping")
             break
         history.append(Ef)
-        h, g, area_g = hn, f, area_f
-        delta, Eg = Eg - Ef, Ef
-        if delta <= tolerance:
+        # the iterates alternate (the frozen sets), so progress is judged over two of them
+        stalled = 0 if Ef < best_E - tolerance * abs(best_E) else stalled + 1
+        if Ef < best_E:
+            best_E, best = Ef, f
+        if stalled >= 2:
             break
-    return g
+        h, area_g = hn, area_f
+    return best
 
 
 def conformal_core(V, F, Vn, orientation, *, max_iterations, tolerance, radius, mobius, solver, history, timings,
@@ -153,8 +175,8 @@ def conformal_core(V, F, Vn, orientation, *, max_iterations, tolerance, radius, 
     return U, pattern, dsolver, flipped
 
 
-def spherical_conformal_map(V, F, *, max_iterations: int = 5, tolerance: float = 1e-6, radius: float = 1.5,
-                            mobius: bool | str = "area", laplacian: str = "cotangent", repair: bool = True,
+def spherical_conformal_map(V, F, *, max_iterations: int = 50, tolerance: float = 1e-3, radius: float = 1.5,
+                            mobius: bool | str = "angle", laplacian: str = "intrinsic_delaunay", repair: bool = True,
                             solver: SolverName = "auto",
                             backend: str = "auto", validate: bool = True, name: str = "mesh",
                             return_result: bool = False):
@@ -167,25 +189,26 @@ def spherical_conformal_map(V, F, *, max_iterations: int = 5, tolerance: float =
     F : (m, 3) int array
         Triangles of a closed, connected, genus-0, consistently oriented manifold.
     max_iterations : int
-        Iterations of (4.4) after the initial map of Alg. 4.1 (the paper uses 5).
+        At most this many iterations of (4.4) after the initial map of Alg. 4.1 (the paper uses 5);
+        a bound, not the usual stop, which is ``tolerance``.
     tolerance : float
-        Stop when the Dirichlet energy (4.1) decreases by less than this (``epsilon``).
-        The surface is first scaled to area 4 pi, so the tolerance has no units.
+        Stop once two iterations in a row lower the least conformal energy ``E_D - A`` (eq. 4.1 less
+        the image area) by less than this fraction of it; the map of least conformal energy is
+        returned.
     radius : float
         ``r`` of Alg. 4.2: after the inversion, vertices with ``|h| < r`` are re-solved.
         The paper uses 1.2; 1.5 gave lower angle distortion on our meshes.
-    mobius : {"area", "angle", "none"} or bool
+    mobius : {"angle", "area", "none"} or bool
         The Möbius normalisation of :mod:`meshparam.maps.mobius` at the end (keeps conformality,
         lowers the discrete distortion): ``"area"`` (or True) moves the area-weighted barycentre to
-        the centre; ``"angle"`` then searches the Möbius map of least mean angle distortion (0.2-0.5 s
-        more on 100K faces; bulldog_100k 1.0246 -> 1.0231 deg); ``"none"`` (or False) skips it.
-    laplacian : {"cotangent", "intrinsic_delaunay"}
-        ``"cotangent"``: (4.2) on the mesh's own edges, as in the paper. ``"intrinsic_delaunay"``: the
-        cotangent Laplacian of the mesh's intrinsic Delaunay triangulation (libigl; about 0.1 s more
-        on 100K faces), whose edge weights are never negative; lower angle distortion where the mesh
-        has obtuse triangles (bulldog_100k 1.0205 deg, lion_100k 1.2706 deg against 1.0246 and
-        1.2778), the same map on a Delaunay mesh. It is assembled on the host (``backend`` serves
-        (4.2) only).
+        the centre; ``"angle"`` (default) then searches the Möbius map of least mean angle distortion;
+        ``"none"`` (or False) skips it.
+    laplacian : {"intrinsic_delaunay", "cotangent"}
+        ``"cotangent"``: (4.2) on the mesh's own edges, as in the paper. ``"intrinsic_delaunay"``
+        (default): the cotangent Laplacian of the mesh's intrinsic Delaunay triangulation (libigl),
+        whose edge weights are never negative, so the harmonic maps fold less where the mesh has
+        obtuse triangles; the same map on a Delaunay mesh. It is assembled on the host (``backend``
+        serves (4.2) only). Figures: ``docs/decisions.md``.
     repair : bool
         Unfold any folded face with :func:`meshparam.bijectivity.repair_sphere_folds`.
     solver : {"auto", "cholmod", "scipy"}
@@ -215,10 +238,10 @@ def spherical_conformal_map(V, F, *, max_iterations: int = 5, tolerance: float =
 
     Notes
     -----
-    Alg. 4.1 solves (4.7) with the boundary values (4.6) on the most regular face; the
-    iteration (4.4) then alternates the inversion ``z -> 1/conj(z)`` with Dirichlet solves
-    of the cotangent Laplacian (4.2), whose symbolic factorization is computed once.
-    A step that raises the energy is undone. The inversion is a reflection of the sphere,
+    Alg. 4.1 solves (4.7) with the boundary values (4.6) on the most regular face; its image is
+    Möbius-balanced, then the iteration (4.4) alternates the inversion ``z -> 1/conj(z)`` with
+    Dirichlet solves of the Laplacian (4.2), whose symbolic factorization is computed once; the
+    iterate of least conformal energy is kept. The inversion is a reflection of the sphere,
     so the orientation is fixed once at the end, relative to the input's.
 
     Examples
