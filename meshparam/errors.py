@@ -67,6 +67,17 @@ class NumericalError(MeshParamError):
     exit_code = 1
 
 
+class NotRepresentableError(NumericalError):
+    """The map the input asks for cannot be stored in double precision (exit code 3).
+
+    A conformal map of a long tube (a small intestine, an octopus's tentacles) shrinks its far end by
+    a factor below what a float64 coordinate on the unit sphere resolves, so no fold-free conformal
+    map exists in floating point; the message gives the measured extent.
+    """
+
+    exit_code = 3
+
+
 class BackendUnavailableError(MeshParamError):
     """A requested backend (e.g. OpenCL, CHOLMOD) is not installed or has no usable device."""
 

@@ -39,6 +39,33 @@ def orient_like_source(U: np.ndarray, F: np.ndarray, orientation: float):
     return U, False
 
 
+#: Area ratios below this cannot be kept fold-free on the unit sphere in float64: a face's edges are then
+#: ~1e-7 of the mean edge, a few thousand ulps of its coordinates, where rounding the projection folds it.
+UNREPRESENTABLE_RATIO = 1e-12
+
+
+def raise_folds_left(V, F, U, folds: int, repaired: int, what: str, name: str):
+    """Raise the error for a sphere map with ``folds`` folded faces left after the repair.
+
+    :class:`NotRepresentableError` (exit 3) when the smallest area ratio of the map is below
+    :data:`UNREPRESENTABLE_RATIO` (the map needs more precision than float64 has), otherwise
+    :class:`NumericalError` (a bug).
+    """
+    from ..errors import NotRepresentableError
+    from ..geometry import face_areas
+
+    a, b = face_areas(V, F), face_areas(U, F)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = float(np.min((b / b.sum()) / (a / a.sum())))
+    if not ratio >= UNREPRESENTABLE_RATIO:
+        raise NotRepresentableError(
+            f"{name}: a {what} is not representable in double precision: its area ratios reach "
+            f"{ratio:.2g} (below {UNREPRESENTABLE_RATIO:g}), and {folds} of {repaired} folded faces remain "
+            f"after the bijectivity repair")
+    raise NumericalError(f"{name}: {folds} folded faces remain after the bijectivity repair "
+                         f"(of {repaired}); the {what} is not bijective")
+
+
 def check_finite(U: np.ndarray, what: str):
     """Raise :class:`NumericalError` if ``U`` has non-finite entries."""
     if not np.all(np.isfinite(U)):

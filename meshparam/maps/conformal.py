@@ -7,11 +7,12 @@ import time
 import numpy as np
 
 from ..bijectivity import folded_faces, repair_sphere_folds
-from ..errors import NumericalError
+from ..errors import NotRepresentableError
 from ..geometry import element_columns, face_areas
 from ..laplacian import LaplacianPattern, cotangent_corner_weights, intrinsic_delaunay
 from ..solvers import DirichletSolver, SolverName
-from .common import check_finite, check_sphere_image, orient_like_source, pick_backend, prepare_surface
+from .common import (check_finite, check_sphere_image, orient_like_source, pick_backend, prepare_surface,
+                     raise_folds_left)
 from .mobius import mobius_balance, mobius_minimize_angles
 from .result import MapResult
 from .stereographic import inverse_stereographic, inversion, outer_set, stereographic
@@ -91,7 +92,7 @@ def cem_iterations(Vn, F, pattern, solver, L_data, *, max_iterations, tolerance,
     g = inverse_stereographic(h)
     area_g = image_area(g, F)
     if area_g < COLLAPSE_FRACTION * 4 * np.pi:
-        raise NumericalError(f"CEM initial map (4.7) collapsed: its image covers {area_g:.3g} "
+        raise NotRepresentableError(f"CEM initial map (4.7) collapsed: its image covers {area_g:.3g} "
                              f"of the sphere's 4 pi (the mesh is numerically degenerate)")
     g = mobius_balance(g, F, face_areas(Vn, F))
     h = stereographic(g)
@@ -233,6 +234,10 @@ def spherical_conformal_map(V, F, *, max_iterations: int = 50, tolerance: float 
     ------
     MeshValidationError
         The mesh is not a valid genus-0 closed surface.
+    NotRepresentableError
+        The conformal map needs more precision than float64 has: folds remain after the repair where
+        the area ratios fall below :data:`meshparam.maps.common.UNREPRESENTABLE_RATIO` (long tubes), or
+        the initial map collapsed (exit code 3 on the command line).
     NumericalError
         A solve was singular or non-finite.
 
@@ -275,8 +280,7 @@ def spherical_conformal_map(V, F, *, max_iterations: int = 50, tolerance: float 
         timings["repair"] = time.perf_counter() - t
         left = folded_faces(U, F, orientation=orientation).size
         if left:
-            raise NumericalError(f"{name}: {left} folded faces remain after the bijectivity repair "
-                                 f"(of {repaired}); the conformal map is not bijective")
+            raise_folds_left(Vn, F, U, left, repaired, "conformal map", name)
     check_sphere_image(U, F, f"{name}: conformal map")
     timings["total"] = time.perf_counter() - t0
     if not return_result:

@@ -8,13 +8,13 @@ from typing import Literal
 import numpy as np
 
 from ..bijectivity import folded_faces, repair_sphere_folds
-from ..errors import NumericalError
 from ..geometry import face_areas
 from ..laplacian import stretch_corner_weights
 from ..solvers import SolverName
 from .area_newton import fold_free_step, normalized_stretch_energy, refine_equiareal
 from .gauss_newton import vertex_element_incidence
-from .common import check_finite, check_sphere_image, orient_like_source, pick_backend, prepare_surface
+from .common import (check_finite, check_sphere_image, orient_like_source, pick_backend, prepare_surface,
+                     raise_folds_left)
 from .conformal import conformal_core
 from .result import MapResult
 from .stereographic import inverse_stereographic, inversion, outer_set, stereographic
@@ -195,8 +195,8 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
             repaired += rep
             left = folded_faces(U, F, orientation=orientation).size
         if left:
-            raise NumericalError(f"{name}: the conformal start, the uniform-weight start and its Tutte "
-                                 f"embedding all have folded faces that the repair could not remove ({left})")
+            raise_folds_left(Vn, F, U, left, repaired, "fold-free start of the equiareal map (conformal, "
+                             "uniform-weight and Tutte)", name)
         U, n_sem = sem_iterations(Vn, F, pattern, dsolver, U, source_areas=source_areas, orientation=orientation,
                                   max_iterations=sem_iterations_max, tolerance=tolerance, radius=radius,
                                   stop_on_fold=True, history=history, backend=be)
@@ -220,8 +220,7 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
             log.warning("%s: Alg. 4.3 as published leaves %d folded faces after the repair of App. B.2",
                         name, left)
         elif left:
-            raise NumericalError(f"{name}: {left} folded faces remain after the bijectivity repair "
-                                 f"(of {rep}); the equiareal map is not bijective")
+            raise_folds_left(Vn, F, U, left, rep, "equiareal map", name)
     check_sphere_image(U, F, f"{name}: equiareal map")
     timings["factorization"] = spent[1] + dsolver.factor_seconds + stats["factor_seconds"]
     timings["total"] = time.perf_counter() - t0
