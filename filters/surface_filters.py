@@ -239,7 +239,7 @@ def generate_spherical_area_preserving_parametrization(
         cem_iterations: Annotated[int, Range(1, 1000)] = 2,
         sem_iterations_max: Annotated[int, Range(0, 1000)] = 3,
         max_iterations: Annotated[int, Range(1, 1000)] = 10,
-        area_tolerance: Annotated[float, Positive] = 0.012,
+        area_tolerance: Annotated[float, Positive] = 0.008,
         tolerance: Annotated[float, Positive] = 1e-6,
         radius: Annotated[float, Positive] = 1.2,
         regularization: Annotated[float, Range(0, None)] = 1e-2,
@@ -253,14 +253,15 @@ def generate_spherical_area_preserving_parametrization(
     ----------
     method : {'refined', 'paper'}, default 'refined'
         ``'paper'``: Alg. 4.3 as published; ``'refined'``: fold-free warm-up iterations, then a
-        Gauss-Newton refinement that never folds a face.
+        Gauss-Newton refinement that never folds a face; where that stalls, the published iteration
+        (its folds repaired) and the same refinement, keeping the lower area-ratio SD.
     cem_iterations : int, default 2
         Iterations of the conformal start (``'refined'``).
     sem_iterations_max : int, default 3
         Warm-up iterations of (4.10) (``'refined'``).
     max_iterations : int, default 10
         Gauss-Newton steps (``'refined'``) or SEM iterations (``'paper'``).
-    area_tolerance : float, default 0.012
+    area_tolerance : float, default 0.008
         ``'refined'`` stops once the root-mean-square log area ratio is below this.
     tolerance : float, default 1e-06
         Energy decrease that stops the SEM iteration.

@@ -81,16 +81,74 @@ def _rotation_to_south(d: np.ndarray) -> np.ndarray:
     return np.eye(3) + vx + vx @ vx / (1.0 + c)
 
 
+def _untangle_region(U: np.ndarray, faces: np.ndarray, I: np.ndarray, R: np.ndarray, orientation: float):
+    """New positions (rotated frame) of the free vertices ``I`` that unfold the faces ``faces``.
+
+    In the stereographic chart of the rotation ``R`` (the region near the origin) L-BFGS minimises
+    ``sum_t max(0, eps - a_t)^2`` over the free vertices, ``a_t`` the chart area of face ``t`` signed
+    so that unfolded faces are positive and ``eps`` a fifth of the faces' median area, and stops once
+    every face is positive.
+    """
+    from scipy.optimize import minimize
+
+    h = stereographic(U @ R.T)
+    # the chart (projection from the north pole) reverses the sphere's orientation
+    sign = -orientation
+    free_pos = -np.ones(U.shape[0], dtype=np.int64)
+    free_pos[I] = np.arange(I.size)
+    x0 = np.column_stack([h[I].real, h[I].imag]).ravel()
+    P = np.column_stack([h.real, h.imag])
+
+    def areas_of(x):
+        Q = P.copy()
+        Q[I] = x.reshape(-1, 2)
+        a, b, c = Q[faces[:, 0]], Q[faces[:, 1]], Q[faces[:, 2]]
+        return Q, sign * 0.5 * ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
+
+    _, a0 = areas_of(x0)
+    eps = 0.2 * float(np.median(np.abs(a0)))
+    if not eps > 0:
+        return U[I] @ R.T
+
+    def fun(x):
+        Q, a = areas_of(x)
+        viol = np.minimum(a - eps, 0.0)
+        g = np.zeros_like(Q)
+        # d a / d corner k = sign/2 * J (q_{k+2} - q_{k+1}), J = rotation by +90 degrees
+        coef = 2.0 * viol * sign * 0.5
+        for k in range(3):
+            q1, q2 = Q[faces[:, (k + 1) % 3]], Q[faces[:, (k + 2) % 3]]
+            d = np.column_stack([q1[:, 1] - q2[:, 1], q2[:, 0] - q1[:, 0]])
+            np.add.at(g, faces[:, k], coef[:, None] * d)
+        return float((viol * viol).sum()) / eps**2, g[I].ravel() / eps**2
+
+
+    best = [x0]
+
+    def stop(x):
+        if np.all(areas_of(x)[1] > 0):
+            best[0] = x.copy()
+            raise StopIteration
+
+    try:
+        res = minimize(fun, x0, jac=True, method="L-BFGS-B", callback=stop, options={"maxiter": 500})
+        x = res.x
+    except StopIteration:
+        x = best[0]
+    return inverse_stereographic(x[0::2] + 1j * x[1::2])
+
+
 def repair_sphere_folds(V: np.ndarray, F: np.ndarray, U: np.ndarray, *, orientation: float = 1.0,
                         max_rounds: int = 60) -> tuple[np.ndarray, int]:
     """Unfold the folded faces of a sphere map (App. B.2, made robust).
 
-    Each round frees the vertices of the folded faces plus ``k`` rings around them,
-    rotates their centre to the south pole, projects stereographically (a conformal
-    chart in which the region is near the origin), re-solves the free vertices as a
-    convex combination of their neighbours with the mean value weights (B.2) of the
-    source mesh, and maps back. If a round does not reduce the number of folds, the
-    region grows by one ring. All other vertices are untouched.
+    Each round frees the vertices of the folded faces plus ``k`` rings around them and splits them
+    into connected regions. Each region is re-solved in its own chart: its centre rotated to the
+    south pole and projected stereographically (conformal, the region near the origin), its vertices
+    a convex combination of their neighbours with the mean value weights (B.2) of the source mesh.
+    (One chart for all the regions, centred at their common mean, left scattered folds folded:
+    arm_17k's 17 after Alg. 4.3.) A region whose folds do not decrease is left as it was, and the
+    next round frees one ring more. All other vertices are untouched.
 
     Returns
     -------
@@ -99,6 +157,8 @@ def repair_sphere_folds(V: np.ndarray, F: np.ndarray, U: np.ndarray, *, orientat
     repaired : int
         Number of faces that were folded at the start.
     """
+    from scipy.sparse.csgraph import connected_components
+
     U = np.array(U, dtype=float, copy=True)
     folded = folded_faces(U, F, orientation=orientation)
     start = folded.size
@@ -106,9 +166,11 @@ def repair_sphere_folds(V: np.ndarray, F: np.ndarray, U: np.ndarray, *, orientat
         return U, 0
     n = V.shape[0]
     W = mean_value_weights(V, F)
+    A = (sp.identity(n, format="csr") - W).tocsr()
     adj = (W + W.T).tocsr()
     adj.data[:] = 1.0
-    rings, best = 1, folded.size
+    vf = sp.csr_matrix((np.ones(F.size), (F.ravel(), np.repeat(np.arange(len(F)), 3))), shape=(n, len(F)))
+    rings = 1
     for rnd in range(max_rounds):
         free = np.zeros(n, dtype=bool)
         free[F[folded].ravel()] = True
@@ -117,22 +179,41 @@ def repair_sphere_folds(V: np.ndarray, F: np.ndarray, U: np.ndarray, *, orientat
         if free.sum() > 0.5 * n:
             log.warning("bijectivity repair: region grew to half the mesh; stopping with %d folds", folded.size)
             break
-        centre = U[free].mean(axis=0)
-        R = _rotation_to_south(centre / np.linalg.norm(centre))
-        h = stereographic(U @ R.T)
-        I = np.flatnonzero(free)
-        B = np.flatnonzero(~free)
-        A = sp.identity(n, format="csr") - W
-        A_II = A[I][:, I].tocsc()
-        rhs = -(A[I][:, B] @ np.column_stack([h[B].real, h[B].imag]))
-        sol = spla.splu(A_II).solve(rhs)
-        Un = U.copy()  # only the free vertices move; the others keep their exact values
-        Un[I] = inverse_stereographic(sol[:, 0] + 1j * sol[:, 1]) @ R
-        new_folded = folded_faces(Un, F, orientation=orientation)
-        if new_folded.size < best:
-            U, folded, best = Un, new_folded, new_folded.size
-        else:
+        I_all = np.flatnonzero(free)
+        ncomp, label = connected_components(adj[I_all][:, I_all], directed=False)
+        is_folded = np.zeros(len(F), dtype=bool)
+        is_folded[folded] = True
+        improved = False
+        for c in range(ncomp):
+            I = I_all[label == c]
+            faces = np.unique(vf[I].indices)
+            before = int(is_folded[faces].sum())
+            if before == 0:
+                continue
+            centre = U[I].mean(axis=0)
+            norm = np.linalg.norm(centre)
+            R = _rotation_to_south(centre / norm) if norm > 1e-12 else np.eye(3)
+            rows = A[I]
+            B = np.setdiff1d(rows.indices, I)
+            hB = stereographic(U[B] @ R.T)
+            rhs = -(rows[:, B] @ np.column_stack([hB.real, hB.imag]))
+            sol = spla.splu(rows[:, I].tocsc()).solve(rhs)
+            trial = U.copy()
+            trial[I] = inverse_stereographic(sol[:, 0] + 1j * sol[:, 1]) @ R
+            after = folded_faces(trial, F[faces], orientation=orientation).size
+            if after >= before:
+                # a convex combination is bijective only inside a convex boundary; around the folds
+                # of a far-from-conformal map (Alg. 4.3's) it folds more: untangle the region instead
+                trial[I] = _untangle_region(U, F[faces], I, R, orientation) @ R
+                after = folded_faces(trial, F[faces], orientation=orientation).size
+            log.debug("repair round %d region %d: %d vertices, folds %d -> %d", rnd, c, I.size, before, after)
+            if after < before:
+                U[I] = trial[I]
+                improved = True
+        new_folded = folded_faces(U, F, orientation=orientation)
+        if not improved or new_folded.size >= folded.size:
             rings += 1
+        folded = new_folded
         if folded.size == 0:
             log.info("bijectivity repair: %d folded faces fixed in %d rounds", start, rnd + 1)
             break

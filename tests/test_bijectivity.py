@@ -69,3 +69,43 @@ def test_fold_free_step_damps_only_what_folds():
     assert folded_faces(U, F).size == 0
     assert np.array_equal(Dd[V[:, 2] < 0.5], D[V[:, 2] < 0.5])
     assert np.abs(Dd).max() > 0  # something still moves
+
+
+def test_repair_handles_scattered_folds_each_in_its_own_chart():
+    # two folds on opposite sides of the sphere: their common mean is near the centre, so one chart
+    # for both (the old repair) was meaningless; each region gets its own
+    from meshparam.bijectivity import folded_faces, repair_sphere_folds
+
+    V, F = icosphere(3)
+    U = V.copy()
+    for v in (0, 3):  # antipodal icosahedron vertices
+        nb = [w for w in np.unique(F[(F == v).any(axis=1)]) if w != v]
+        U[v] = U[v] + 1.8 * (U[nb[0]] - U[v])
+        U[v] /= np.linalg.norm(U[v])
+    assert folded_faces(U, F).size >= 4
+    R, start = repair_sphere_folds(V, F, U)
+    assert start == folded_faces(U, F).size and folded_faces(R, F).size == 0
+    moved = np.abs(R - U).max(axis=1) > 0
+    assert moved.sum() < 0.2 * len(V)  # only the two regions move
+
+
+def test_untangle_region_unfolds_a_vertex_pushed_past_its_ring():
+    # the untangling fallback of the repair: a vertex moved across its neighbours' ring (the
+    # convex combination would also fix this one; here the untangler is called directly)
+    from meshparam.bijectivity import _rotation_to_south, _untangle_region, folded_faces
+
+    V, F = icosphere(3)
+    U = V.copy()
+    v = 7
+    ring = np.unique(F[(F == v).any(axis=1)])
+    nb = [w for w in ring if w != v]
+    U[v] = U[v] + 2.2 * (U[nb[0]] - U[v])
+    U[v] /= np.linalg.norm(U[v])
+    faces = F[(np.isin(F, ring)).any(axis=1)]
+    assert folded_faces(U, faces).size > 0
+    R = _rotation_to_south(V[v])
+    I = np.array([v])
+    X = U.copy()
+    X[I] = _untangle_region(U, faces, I, R, 1.0) @ R
+    assert folded_faces(X, faces).size == 0
+    assert np.allclose(np.linalg.norm(X, axis=1), 1.0)

@@ -94,3 +94,17 @@ def test_corpus_conformal(tmp_path, capsys, mesh):
 @pytest.mark.parametrize("mesh", _all_surfaces())
 def test_corpus_equiareal_contract(tmp_path, capsys, mesh):
     _check(tmp_path, capsys, mesh, "equiareal")
+
+
+@needs_corpus
+def test_equiareal_limbs_reach_the_authors_sd():
+    # cactus_11k (three arms): the fold-free steps alone stalled at SD 0.73; with the published
+    # iteration's global steps the map is at or below the authors' SEM (anchors.jsonl), fold-free
+    import meshparam as mp
+
+    V, F = read_surface(CORPUS / "cactus_11k.off")
+    res = mp.spherical_area_preserving_map(V, F, return_result=True)
+    peer = [json.loads(line) for line in (CORPUS / "anchors.jsonl").read_text().splitlines()]
+    sem = next(r for r in peer if r["mesh"] == "cactus_11k.off" and r["peer"] == "yueh_sem")
+    assert res.metrics["folded_faces"] == 0
+    assert res.metrics["area_ratio_sd"] <= sem["area_ratio_sd"]

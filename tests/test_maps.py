@@ -155,12 +155,12 @@ def test_clean_meshes_no_folds_large(name):
 
 
 def test_refined_sem_is_fold_free_where_the_published_one_folds():
-    # on the 7K bunny, Alg. 4.3 as published folds faces that the App. B.2 repair cannot
-    # remove (the paper reports folds on its bunny too); the refined method never folds
+    # on the 7K bunny, Alg. 4.3 as published folds faces (the paper reports folds on its bunny too),
+    # which only the repair removes; the refined method never folds and ends with a lower SD
     V, F = load("bunny_7k.off")
     paper = mp.spherical_area_preserving_map(V, F, method="paper", return_result=True)
     refined = mp.spherical_area_preserving_map(V, F, return_result=True)
-    assert paper.metrics["folded_faces"] > 0
+    assert paper.repaired_faces > 0
     assert refined.metrics["folded_faces"] == 0
     assert refined.metrics["area_ratio_sd"] < paper.metrics["area_ratio_sd"]
 

@@ -11,7 +11,7 @@ from ..bijectivity import folded_faces, repair_sphere_folds
 from ..geometry import face_areas
 from ..laplacian import stretch_corner_weights
 from ..solvers import SolverName
-from .area_newton import fold_free_step, normalized_stretch_energy, refine_equiareal
+from .area_newton import fold_free_step, log_area_energy, normalized_stretch_energy, refine_equiareal
 from .gauss_newton import vertex_element_incidence
 from .common import (check_finite, check_sphere_image, orient_like_source, pick_backend, prepare_surface,
                      raise_folds_left)
@@ -27,10 +27,13 @@ log = logging.getLogger(__name__)
 #: its usual count, up to :data:`EXTREME_ITERATIONS`, while the energy stays above it.
 EXTREME_ENERGY = 2.0
 EXTREME_ITERATIONS = 12
+#: The warm-up of ``"refined"`` runs (4.10) as published (folds allowed, repaired after) at most this
+#: many times; its usual stop is ``warmup_stall`` (measured progress), this is a bound.
+WARMUP_CAP = 100
 
 
 def sem_iterations(Vn, F, pattern, dsolver, U, *, source_areas, orientation, max_iterations, tolerance, radius,
-                   stop_on_fold, history, backend=None):
+                   stop_on_fold, history, backend=None, stall: float = 0.0):
     """The fixed-point iteration (4.10) of Alg. 4.3 from the sphere map ``U``.
 
     Each iteration builds the stretch Laplacian (4.9) of the current image, inverts the
@@ -40,8 +43,9 @@ def sem_iterations(Vn, F, pattern, dsolver, U, *, source_areas, orientation, max
     :data:`EXTREME_ENERGY`, e.g. the knight's conformal map, area ratios 1e-7 to 28): the step is
     then damped locally until it folds nothing (:func:`meshparam.maps.area_newton.fold_free_step`)
     and kept if the energy falls, and the warm-up goes on past ``max_iterations`` while the energy
-    stays extreme (knight_1k: SD 2.63 -> 0.74 after the refinement). Returns the map (orientation
-    of ``U``) and the number of accepted iterations.
+    stays extreme (knight_1k: SD 2.63 -> 0.74 after the refinement). With ``stall`` > 0 the loop
+    also stops once an iteration lowers the excess energy ``E - 1`` by less than that fraction.
+    Returns the map (orientation of ``U``) and the number of accepted iterations.
     """
     s = source_areas
     h = stereographic(U)
@@ -85,19 +89,47 @@ def sem_iterations(Vn, F, pattern, dsolver, U, *, source_areas, orientation, max
             hn = stereographic(Un)
         parity = -parity
         delta = E - En
+        slow = delta < stall * (E - 1.0)
         h, U, E = hn, Un, En
         accepted += 1
         history.append(E)
-        if delta <= tolerance:
+        if delta <= tolerance or slow:
             break
     if parity < 0:  # an odd number of inversions: reflect back to the input's side
         U = U * np.array([1.0, 1.0, -1.0])
     return U, accepted
 
 
+def area_ratios_sd(U: np.ndarray, F: np.ndarray, source_areas: np.ndarray) -> float:
+    """SD of the normalised area ratios (DESIGN.md section 4), the figure the refined map is judged by."""
+    a = face_areas(U, F)
+    return float(((a / a.sum()) / (source_areas / source_areas.sum())).std())
+
+
+def published_warm_up(Vn, F, pattern, dsolver, U, *, source_areas, orientation, stall, tolerance, radius, history,
+                      backend):
+    """(4.10) as published from the fold-free map ``U``, folds allowed, then the repair of its folds.
+
+    The iteration stops once an iteration lowers the excess stretch energy by less than ``stall``
+    (at most :data:`WARMUP_CAP` times). Returns the repaired map and the iterations, or
+    ``(None, iterations)`` where the repair leaves folds.
+    """
+    Y, m = sem_iterations(Vn, F, pattern, dsolver, U, source_areas=source_areas, orientation=orientation,
+                          max_iterations=WARMUP_CAP, tolerance=tolerance, radius=radius, stop_on_fold=False,
+                          history=history, backend=backend, stall=stall)
+    Y, _ = orient_like_source(Y, F, orientation)
+    Y, repaired = repair_sphere_folds(Vn, F, Y, orientation=orientation)
+    left = folded_faces(Y, F, orientation=orientation).size
+    if left:
+        log.info("%d of the published warm-up's %d folds remain after the repair", left, repaired)
+        return None, m
+    return Y, m
+
+
 def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] = "refined",
                                   cem_iterations: int = 2, sem_iterations_max: int = 3, max_iterations: int = 10,
-                                  area_tolerance: float = 0.012,
+                                  warmup_stall: float = 0.1,
+                                  area_tolerance: float = 0.008,
                                   tolerance: float = 1e-6, radius: float = 1.2, regularization: float = 1e-2,
                                   repair: bool = True, solver: SolverName = "auto", backend: str = "auto",
                                   validate: bool = True,
@@ -113,14 +145,21 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
         ``"paper"``: Alg. 4.3 as published (iterate (4.10) until the stretch energy
         decreases by less than ``tolerance``, at most ``max_iterations`` times), then the
         bijectivity repair of App. B.2. ``"refined"`` (default): at most
-        ``sem_iterations_max`` fold-free iterations of (4.10), then the Gauss-Newton
-        refinement of :mod:`meshparam.maps.area_newton` (at most ``max_iterations`` steps),
-        which measures the area ratios on the sphere itself and never folds a face.
+        at most ``sem_iterations_max`` fold-free iterations of (4.10), then the Gauss-Newton
+        refinement of :mod:`meshparam.maps.area_newton` (at most ``max_iterations`` steps), which
+        measures the area ratios on the sphere itself and never folds a face. Where it stalls short of
+        ``area_tolerance`` (starts far from equiareal: limbs, blades, area ratios of 1e-20, where its
+        local fold-free steps cannot expand whole limbs), the same refinement again from
+        :func:`published_warm_up` (the published iteration's global steps, their folds repaired), and
+        the map of lower area-ratio SD is kept.
     cem_iterations : int
         Iterations of (4.4) for the conformal start of ``"refined"`` (it only has to be
         fold-free and smooth; ``"paper"`` uses 5 as in the paper).
     sem_iterations_max : int
-        Warm-up iterations of (4.10) for ``"refined"``.
+        Fold-free warm-up iterations of (4.10) for ``"refined"``.
+    warmup_stall : float
+        The published warm-up of ``"refined"`` (:func:`published_warm_up`) iterates (4.10) until an
+        iteration lowers the excess stretch energy ``E - 1`` by less than this fraction.
     max_iterations : int
         Gauss-Newton steps (``"refined"``) or SEM iterations (``"paper"``).
     area_tolerance : float
@@ -197,14 +236,42 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
         if left:
             raise_folds_left(Vn, F, U, left, repaired, "fold-free start of the equiareal map (conformal, "
                              "uniform-weight and Tutte)", name)
-        U, n_sem = sem_iterations(Vn, F, pattern, dsolver, U, source_areas=source_areas, orientation=orientation,
-                                  max_iterations=sem_iterations_max, tolerance=tolerance, radius=radius,
-                                  stop_on_fold=True, history=history, backend=be)
+        gn = dict(max_iterations=max_iterations, regularization=regularization, area_tolerance=area_tolerance,
+                  solver=solver, stats=stats)
+        start = U
+        U, n_sem = sem_iterations(Vn, F, pattern, dsolver, start, source_areas=source_areas,
+                                  orientation=orientation, max_iterations=sem_iterations_max, tolerance=tolerance,
+                                  radius=radius, stop_on_fold=True, history=history, backend=be)
         timings["sem"] = time.perf_counter() - t
         t = time.perf_counter()
-        U, n_gn = refine_equiareal(U, F, source_areas, pattern, orientation=orientation,
-                                   max_iterations=max_iterations, regularization=regularization,
-                                   area_tolerance=area_tolerance, solver=solver, history=history, stats=stats)
+        # Two paths to the refinement: the fold-free warm-up's map, and the published iteration's
+        # (global steps, folds repaired), which far-from-equiareal starts need (limbs, blades: the
+        # refinement's local fold-free steps cannot expand a limb). Where the fold-free warm-up could
+        # not take a single step the published one goes first; the second path runs only where the
+        # first stops short of area_tolerance, and the map of lower area-ratio SD is kept.
+        candidates = []
+
+        def fold_free_path():
+            hist = list(history)
+            X, n_gn = refine_equiareal(U, F, source_areas, pattern, orientation=orientation, history=hist, **gn)
+            candidates.append((X, n_sem, n_gn, hist))
+
+        def published_path():
+            hist = history[:1]
+            Y, m_sem = published_warm_up(Vn, F, pattern, dsolver, start, source_areas=source_areas,
+                                         orientation=orientation, stall=warmup_stall, tolerance=tolerance,
+                                         radius=radius, history=hist, backend=be)
+            if Y is not None:
+                Y, m_gn = refine_equiareal(Y, F, source_areas, pattern, orientation=orientation, history=hist, **gn)
+                candidates.append((Y, m_sem, m_gn, hist))
+
+        paths = [published_path, fold_free_path] if n_sem == 0 else [fold_free_path, published_path]
+        for run in paths:
+            run()
+            if candidates and np.sqrt(log_area_energy(candidates[-1][0], F, source_areas)) <= area_tolerance:
+                break
+        U, n_sem, n_gn, hist = min(candidates, key=lambda c: area_ratios_sd(c[0], F, source_areas))
+        history[:] = hist
         timings["gauss_newton"] = time.perf_counter() - t
     check_finite(U, "SEM")
     U, flipped = orient_like_source(U, F, orientation)
