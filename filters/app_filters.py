@@ -18,6 +18,8 @@ from meshparam.errors import ParameterError
 
 from .errors import FilterParameterError, NativeFilterError
 from .preconditions import BALL_PARAMETRIZATION, TET_MESH_ATTACHED
+from meshparam.params import option_range
+
 from .spec import Length, Precondition, Range, format_value, register
 
 __all__ = ["SOLID_OR_BALL_MAP", "generate_hollow_shell", "generate_splitting_by_equal_volume"]
@@ -76,7 +78,7 @@ def _topology(ctx, mesh_id: int) -> dict:
 
 # --------------------------------------------------------------------------------------------------
 @register(preconditions=(SOLID_OR_BALL_MAP,))
-def generate_splitting_by_equal_volume(ctx, *, parts: Annotated[int, Range(1, None)] = 8,
+def generate_splitting_by_equal_volume(ctx, *, parts: Annotated[int, option_range("equal_volume_partition", "parts")] = 8,
                                        scheme: Literal["octants", "slabs", "sectors"] = "octants",
                                        axis: Literal["x", "y", "z"] = "z", balance: bool = True) -> dict:
     """Cut the solid into parts of equal volume by cutting its volume-preserving ball map (Sec. 7.1).
@@ -152,7 +154,7 @@ def generate_splitting_by_equal_volume(ctx, *, parts: Annotated[int, Range(1, No
 
 # --------------------------------------------------------------------------------------------------
 @register(preconditions=(SOLID_OR_BALL_MAP,))
-def generate_hollow_shell(ctx, *, capacity: Annotated[float, Range(0, 1, min_inclusive=False, max_inclusive=False)]
+def generate_hollow_shell(ctx, *, capacity: Annotated[float, option_range("hollow_shell", "capacity")]
                           = 0.63,
                           thickness: Annotated[Length, Range(0, 100, max_inclusive=False)]
                           = pymeshlab.PercentageValue(0.0),

@@ -23,6 +23,8 @@ from typing import Annotated, Any, Callable, Literal, Union
 
 import pymeshlab
 
+from meshparam.params import Range  # the one specification of ranges, shared with the API and the CLI
+
 from .errors import FilterNameConflictError, FilterParameterError
 
 __all__ = ["CATEGORIES", "FilterSpec", "Length", "Parameter", "Percentage", "Precondition", "Range", "REGISTRY",
@@ -40,35 +42,6 @@ NAME_RE = re.compile(r"^(?P<category>[a-z]+)_(?P<object>[a-z0-9]+(?:_[a-z0-9]+)*
 
 #: name -> :class:`FilterSpec`, in registration order.
 REGISTRY: dict[str, FilterSpec] = {}
-
-
-@dataclass(frozen=True)
-class Range:
-    """Allowed interval of a numeric parameter (for a :data:`Length`: of its percentage).
-
-    ``None`` leaves a side open; ``*_inclusive`` says whether the end itself is allowed.
-    """
-
-    minimum: float | None = None
-    maximum: float | None = None
-    min_inclusive: bool = True
-    max_inclusive: bool = True
-
-    def contains(self, value: float) -> bool:
-        """Whether ``value`` lies in the interval."""
-        if self.minimum is not None and (value < self.minimum or (value == self.minimum and not self.min_inclusive)):
-            return False
-        if self.maximum is not None and (value > self.maximum or (value == self.maximum and not self.max_inclusive)):
-            return False
-        return True
-
-    def text(self) -> str:
-        """``"[1, 100]"``, ``"(0, inf)"`` and the like."""
-        lo = "-inf" if self.minimum is None else _number(self.minimum)
-        hi = "inf" if self.maximum is None else _number(self.maximum)
-        left = "[" if self.min_inclusive and self.minimum is not None else "("
-        right = "]" if self.max_inclusive and self.maximum is not None else ")"
-        return f"{left}{lo}, {hi}{right}"
 
 
 def _number(x) -> str:

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
+from meshparam.params import option_range
+
 from .errors import UnrepairableMeshError
 from .preconditions import CLOSED_GENUS0_SURFACE, HAS_FACES, SPHERE_PARAMETRIZATION
 from .spec import Range, register
@@ -14,7 +16,16 @@ __all__ = ["NATIVE_REPAIR_FILTERS", "compute_scalar_by_parametrization_distortio
 
 Solver = Literal["auto", "cholmod", "scipy"]
 Backend = Literal["auto", "numpy", "opencl"]
-Positive = Range(0, None, min_inclusive=False)
+
+
+# the ranges of the parameters the maps share are the API's (meshparam.params)
+def _cem_range(name):
+    return option_range("spherical_conformal_map", name)
+
+
+def _sem_range(name):
+    return option_range("spherical_area_preserving_map", name)
+
 
 #: The native pymeshlab filters :func:`meshing_repair_for_parametrization` runs, in order, per pass.
 NATIVE_REPAIR_FILTERS = (
@@ -174,9 +185,9 @@ def _add_sphere_layer(ctx, result, what: str) -> dict:
 
 
 @register(preconditions=(CLOSED_GENUS0_SURFACE,))
-def generate_spherical_conformal_parametrization(ctx, *, max_iterations: Annotated[int, Range(1, 1000)] = 5,
-                                                 tolerance: Annotated[float, Positive] = 1e-6,
-                                                 radius: Annotated[float, Positive] = 1.5,
+def generate_spherical_conformal_parametrization(ctx, *, max_iterations: Annotated[int, _cem_range("max_iterations")] = 5,
+                                                 tolerance: Annotated[float, _cem_range("tolerance")] = 1e-6,
+                                                 radius: Annotated[float, _cem_range("radius")] = 1.5,
                                                  mobius: Literal["area", "angle", "none"] = "area",
                                                  laplacian: Literal["cotangent", "intrinsic_delaunay"] = "cotangent",
                                                  repair: bool = True, solver: Solver = "auto",
@@ -236,13 +247,13 @@ def generate_spherical_conformal_parametrization(ctx, *, max_iterations: Annotat
 @register(preconditions=(CLOSED_GENUS0_SURFACE,))
 def generate_spherical_area_preserving_parametrization(
         ctx, *, method: Literal["refined", "paper"] = "refined",
-        cem_iterations: Annotated[int, Range(1, 1000)] = 2,
-        sem_iterations_max: Annotated[int, Range(0, 1000)] = 3,
-        max_iterations: Annotated[int, Range(1, 1000)] = 10,
-        area_tolerance: Annotated[float, Positive] = 0.012,
-        tolerance: Annotated[float, Positive] = 1e-6,
-        radius: Annotated[float, Positive] = 1.2,
-        regularization: Annotated[float, Range(0, None)] = 1e-2,
+        cem_iterations: Annotated[int, _sem_range("cem_iterations")] = 2,
+        sem_iterations_max: Annotated[int, _sem_range("sem_iterations_max")] = 3,
+        max_iterations: Annotated[int, _sem_range("max_iterations")] = 10,
+        area_tolerance: Annotated[float, _sem_range("area_tolerance")] = 0.012,
+        tolerance: Annotated[float, _sem_range("tolerance")] = 1e-6,
+        radius: Annotated[float, _sem_range("radius")] = 1.2,
+        regularization: Annotated[float, _sem_range("regularization")] = 1e-2,
         repair: bool = True, solver: Solver = "auto", backend: Backend = "auto") -> dict:
     """Map the current closed genus-0 surface onto the unit sphere, preserving area (SEM, Alg. 4.3).
 

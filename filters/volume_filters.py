@@ -10,6 +10,8 @@ from typing import Annotated, Literal
 
 import pymeshlab
 
+from meshparam.params import MIN_EDGE_LENGTH_FRACTION, option_range
+
 from .preconditions import BALL_PARAMETRIZATION, CLOSED_GENUS0_SURFACE, TET_MESH_ATTACHED
 from .spec import Length, Percentage, Range, register
 from .store import new_record
@@ -21,7 +23,10 @@ log = logging.getLogger(__name__)
 
 Solver = Literal["auto", "cholmod", "scipy"]
 Backend = Literal["auto", "numpy", "opencl"]
-Positive = Range(0, None, min_inclusive=False)
+
+
+def _vsem_range(name):  # the ball map's parameter ranges are the API's (meshparam.params)
+    return option_range("ball_volume_preserving_map", name)
 
 
 def _fraction(percentage) -> float:
@@ -39,7 +44,7 @@ def _solid_figures(info) -> dict:
 # --------------------------------------------------------------------------------------------------
 @register(preconditions=(CLOSED_GENUS0_SURFACE,))
 def generate_tetrahedral_mesh(ctx, *,
-                              edge_length: Annotated[Length, Range(0, 100, min_inclusive=False)]
+                              edge_length: Annotated[Length, Range(100 * MIN_EDGE_LENGTH_FRACTION, 100)]
                               = pymeshlab.PercentageValue(5.0),
                               envelope: Annotated[Percentage, Range(0, 100, min_inclusive=False,
                                                                     max_inclusive=False)]
@@ -93,10 +98,10 @@ def generate_tetrahedral_mesh(ctx, *,
 @register(preconditions=(TET_MESH_ATTACHED,))
 def generate_ball_volume_preserving_parametrization(
         ctx, *, method: Literal["refined", "fast", "newton", "paper"] = "refined",
-        max_iterations: Annotated[int, Range(0, 1000)] = 0,
-        gn_iterations: Annotated[int, Range(0, 1000)] = 30,
-        lbfgs_iterations: Annotated[int, Range(0, 10000)] = 0,
-        tolerance: Annotated[float, Positive] = 1e-6,
+        max_iterations: Annotated[int, _vsem_range("max_iterations")] = 0,
+        gn_iterations: Annotated[int, _vsem_range("gn_iterations")] = 30,
+        lbfgs_iterations: Annotated[int, _vsem_range("lbfgs_iterations")] = 0,
+        tolerance: Annotated[float, _vsem_range("tolerance")] = 1e-6,
         boundary_method: Literal["refined", "paper"] = "refined",
         solver: Solver = "auto", backend: Backend = "auto") -> dict:
     """Map the solid attached to the current mesh onto the unit ball, preserving volume (VSEM, Alg. 4.4).

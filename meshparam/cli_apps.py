@@ -16,6 +16,7 @@ from . import cli as _cli
 from . import cli_solid as _solid
 from .atomic import StagedOutputs
 from .io import SURFACE_FORMATS, write_surface
+from .params import MAX_PARTS, check_options
 from .tetio import TET_FORMATS, read_tet_mesh, write_tet_mesh
 
 __all__ = ["add_subcommands"]
@@ -37,7 +38,8 @@ def add_subcommands(sub, *, parents) -> None:
                     "first (then OUTDIR/solid<tet ext> holds the solid).")
     part.add_argument("input", metavar="IN", help=f"tet mesh ({tet_formats}) or closed surface ({formats})")
     part.add_argument("output", metavar="OUTDIR", help="output folder (created if missing)")
-    part.add_argument("--parts", type=int, default=8, metavar="N", help="number of parts (default 8; octants: 8)")
+    part.add_argument("--parts", type=int, default=8, metavar="N",
+                      help=f"number of parts, at most {MAX_PARTS} and at most the tets (default 8; octants: 8)")
     part.add_argument("--scheme", choices=SCHEMES, default="octants",
                       help="octants: the planes x, y, z = 0 of the ball (default); slabs: N - 1 parallel planes "
                            "across --axis; sectors: N half-planes around --axis")
@@ -141,19 +143,16 @@ def _ball(args, V, T, info, name, seconds, console):
 def run_partition(args, console) -> int:
     """``meshparam partition IN OUTDIR``."""
     from .apps.partition import equal_volume_partition
-    from .errors import ParameterError
 
     t_start = time.perf_counter()
     src = Path(args.input)
     folder = Path(args.output)
     if folder.exists() and not folder.is_dir():
         raise _cli.UsageError(f"OUTDIR {str(folder)!r} exists and is not a folder")
-    if args.scheme == "octants" and args.parts != 8:
-        raise ParameterError("--parts", args.parts, "8 for --scheme octants (use slabs or sectors for other counts)")
-    if args.parts < 1:
-        raise ParameterError("--parts", args.parts, "an integer >= 1")
+    check_options("equal_volume_partition", {"parts": args.parts, "scheme": args.scheme}, flags=True)
     picture = args.picture and _matplotlib(console)
     V, T, info, name, seconds, tet_report = _load_solid(args, src, console)
+    check_options("equal_volume_partition", {"parts": args.parts, "T": info.T}, flags=True)  # before the map
     U, result = _ball(args, V, T, info, name, seconds, console)
 
     console.progress(f"cutting into {args.parts} parts ({args.scheme}, {'balanced' if args.balance else 'plain'})")
@@ -234,14 +233,7 @@ def run_hollow(args, console) -> int:
                              ("--report", report_path), ("--picture", picture)])
     if picture is not None:
         _cli._require_matplotlib("--picture")
-    if args.capacity is not None and not 0 < args.capacity < 1:
-        from .errors import ParameterError
-
-        raise ParameterError("--capacity", args.capacity, "a number strictly between 0 and 1")
-    if args.thickness is not None and not args.thickness > 0:
-        from .errors import ParameterError
-
-        raise ParameterError("--thickness", args.thickness, "a positive length in IN's units")
+    check_options("hollow_shell", {"capacity": args.capacity, "thickness": args.thickness}, flags=True)
     V, T, info, name, seconds, tet_report = _load_solid(args, src, console)
     U, result = _ball(args, V, T, info, name, seconds, console)
 

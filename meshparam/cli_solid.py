@@ -14,6 +14,7 @@ from .cli import (Console, UsageError, _check_targets, _check_tet_target, _requi
                   _rounded, _validate, _write_report)
 from .errors import MeshReadError
 from .io import SURFACE_FORMATS, read_surface
+from .params import check_options
 from .tetio import TET_FORMATS, read_tet_mesh, write_tet_mesh
 from .tetrahedralize import DEFAULT_EDGE_LENGTH_FRACTION, DEFAULT_EPSILON, DEFAULT_MAX_FACES
 
@@ -89,16 +90,10 @@ def tetrahedralize_report(V, F, sinfo, Vt, tinfo, options: dict) -> dict:
 
 
 def _tetrahedralize_options(args) -> dict:
-    """The tetrahedralization options of ``args`` (defaults filled in), checked (UsageError)."""
+    """The tetrahedralization options of ``args`` (defaults filled in), checked (ParameterError, exit 2)."""
     length, fraction, epsilon, max_faces = args.edge_length, args.edge_length_fraction, args.epsilon, args.max_faces
-    if length is not None and not (math.isfinite(length) and length > 0):
-        raise UsageError(f"--edge-length must be a positive length, got {length!r}")
-    if fraction is not None and not (math.isfinite(fraction) and 0 < fraction <= 1):
-        raise UsageError(f"--edge-length-fraction must lie in (0, 1], got {fraction!r}")
-    if epsilon is not None and not (math.isfinite(epsilon) and 0 < epsilon < 1):
-        raise UsageError(f"--epsilon must lie in (0, 1), got {epsilon!r}")
-    if max_faces is not None and max_faces != 0 and max_faces < 4:
-        raise UsageError(f"--max-faces must be 0 (keep every face) or at least 4, got {max_faces}")
+    given = {"edge_length": length, "edge_length_fraction": fraction, "epsilon": epsilon, "max_faces": max_faces or None}
+    check_options("tetrahedralize", {k: v for k, v in given.items() if v is not None or k == "max_faces"}, flags=True)
     return {"edge_length": length,
             "edge_length_fraction": DEFAULT_EDGE_LENGTH_FRACTION if fraction is None else fraction,
             "epsilon": DEFAULT_EPSILON if epsilon is None else epsilon,

@@ -26,7 +26,8 @@ import types
 
 import numpy as np
 
-from .errors import BackendUnavailableError, MeshParamError, MeshValidationError
+from .errors import BackendUnavailableError, MeshParamError, MeshValidationError, ParameterError
+from .params import MIN_EDGE_LENGTH_FRACTION, check_options
 
 __all__ = ["DEFAULT_EDGE_LENGTH_FRACTION", "DEFAULT_EPSILON", "DEFAULT_MAX_FACES", "import_pytetwild",
            "tetrahedralize"]
@@ -164,6 +165,7 @@ def tetrahedralize(V, F, *, edge_length: float | None = None,
     --------
     >>> Vt, Tt = tetrahedralize(V, F, edge_length_fraction=0.05)  # doctest: +SKIP
     """
+    check_options("tetrahedralize", locals())
     from .tetlaplacian import tet_volumes
     from .tetvalidation import validate_tet_mesh
 
@@ -176,6 +178,10 @@ def tetrahedralize(V, F, *, edge_length: float | None = None,
         if diag > 0 and edge_length / diag > 1.0:
             raise MeshParamError(f"tetrahedralize: edge_length {edge_length:g} exceeds the bounding-box diagonal "
                                  f"{diag:g}")
+        if diag > 0 and edge_length / diag < MIN_EDGE_LENGTH_FRACTION:
+            raise ParameterError("edge_length", edge_length,
+                                 f"at least {MIN_EDGE_LENGTH_FRACTION:g} of the bounding-box diagonal {diag:g} "
+                                 f"(fTetWild's work grows with the cube of diagonal / edge length)")
     fraction = float(edge_length_fraction)
     if not (np.isfinite(fraction) and 0.0 < fraction <= 1.0):
         raise MeshParamError(f"tetrahedralize: edge_length_fraction must lie in (0, 1], got {edge_length_fraction!r}")

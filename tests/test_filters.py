@@ -198,7 +198,7 @@ def test_unknown_filter_lists_valid_names_closest_first():
     ("generate_spherical_area_preserving_parametrization", {"method": 1}, r"'method': must be one of"),
     ("generate_tetrahedral_mesh", {"edge_length": 0.05}, r"'edge_length': must be a pymeshlab.PercentageValue"),
     ("generate_tetrahedral_mesh", {"edge_length": pymeshlab.PercentageValue(0)},
-     r"'edge_length': 0% is out of range \(0, 100\]%"),
+     r"'edge_length': 0% is out of range \[0.5, 100\]%"),
     ("generate_tetrahedral_mesh", {"edge_length": pymeshlab.PureValue(-1.0)},
      r"'edge_length': must be a positive length"),
     ("generate_tetrahedral_mesh", {"envelope": pymeshlab.PureValue(0.01)},

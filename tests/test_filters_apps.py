@@ -147,7 +147,7 @@ def test_hollow_shell_by_thickness(chain):
 
 
 @pytest.mark.parametrize("name, params, parameter, message", [
-    ("generate_splitting_by_equal_volume", {"parts": 0}, "parts", r"0 is out of range \[1, inf\)"),
+    ("generate_splitting_by_equal_volume", {"parts": 0}, "parts", r"0 is out of range \[1, 1000\]"),
     ("generate_splitting_by_equal_volume", {"parts": 3}, "parts", r"got 3: expected 8 for scheme 'octants'"),
     ("generate_splitting_by_equal_volume", {"scheme": "cubes"}, "scheme",
      r"must be one of 'octants', 'slabs', 'sectors', got 'cubes'"),

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ParameterError
+from ..params import check_options
 from ..tetvalidation import boundary_faces, face_adjacent_tets
 from .common import mapped_solid
 from .cutting import LevelCutMesh
@@ -107,6 +108,7 @@ def hollow_shell(V, T, U=None, *, capacity: float | None = None, thickness: floa
     no two of its triangles cross. The shell is the set of pieces outside it, and its boundary is
     the outer surface plus the inner wall, reversed.
     """
+    check_options("hollow_shell", locals())
     if capacity is not None and thickness is not None:
         raise ParameterError("thickness", thickness, "either capacity or thickness, not both")
     if thickness is None:

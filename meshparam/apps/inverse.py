@@ -13,6 +13,7 @@ import logging
 import numpy as np
 
 from ..errors import MeshParamError, MeshValidationError
+from ..params import check_options
 
 log = logging.getLogger(__name__)
 
@@ -291,6 +292,7 @@ def inverse_map(V, T, U, P, *, tolerance: float = 1e-9, max_distance: float | No
     >>> np.allclose(X, [[0.5, 0.5, 0.5]])
     True
     """
+    check_options("inverse_map", locals())
     V = _check_points(V, "V", error=_mesh_error(name))
     U = _check_points(U, "U", rows=V.shape[0], error=_mesh_error(name))
     locator = TetLocator(U, T, name=name)
@@ -336,6 +338,7 @@ def inverse_map_mesh(V, T, U, B, *, tolerance: float = 1e-9, max_distance: float
     >>> np.allclose(inverse_map_mesh(B, TB, B, B), B)
     True
     """
+    check_options("inverse_map_mesh", locals())
     return inverse_map(V, T, U, B, tolerance=tolerance, max_distance=max_distance, name=name)
 
 

@@ -7,6 +7,7 @@ from typing import Literal
 import numpy as np
 
 from ..errors import ParameterError
+from ..params import check_options
 from .common import mapped_solid
 from .cutting import LevelCutMesh
 
@@ -112,6 +113,7 @@ def equal_volume_partition(V, T, U=None, *, parts: int = 8, scheme: Literal["oct
     >>> part = equal_volume_partition(V, T)            # doctest: +SKIP
     >>> part.volumes, part.volume_sd                   # doctest: +SKIP
     """
+    check_options("equal_volume_partition", locals())
     parts = _check_parts(parts, scheme, axis)
     solid = mapped_solid(V, T, U, name=name, method=method, solver=solver, backend=backend, validate=validate)
     mesh = LevelCutMesh(solid.V, solid.U, solid.T)

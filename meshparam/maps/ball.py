@@ -11,6 +11,7 @@ from ..bijectivity import folded_faces
 from ..geometry import face_areas
 from ..errors import MeshValidationError
 from ..amg import RTOL as AMG_RTOL, AMGDirichletSolver, amg_available
+from ..params import check_options
 from ..solvers import DirichletSolver, SolverName
 from ..tetbijectivity import inverted_tet_mask, tet_volume_metrics
 from ..tetlaplacian import TetLaplacianPattern, tet_volumes
@@ -194,6 +195,7 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
     is ``(3/2) sum |f(tau)|^2 / |tau|``, minimal exactly for volume-preserving maps at fixed image
     volume. Inverted tets (App. B.3) are counted in ``metrics["inverted_tets"]``.
     """
+    check_options("ball_volume_preserving_map", locals())
     from ..tetvalidation import boundary_faces, validate_tet_mesh
 
     if method not in ("paper", "refined", "fast", "newton"):

@@ -10,6 +10,7 @@ from ..bijectivity import folded_faces, repair_sphere_folds
 from ..errors import NumericalError
 from ..geometry import element_columns, face_areas
 from ..laplacian import LaplacianPattern, cotangent_corner_weights, intrinsic_delaunay
+from ..params import check_options
 from ..solvers import DirichletSolver, SolverName
 from .common import check_finite, check_sphere_image, orient_like_source, pick_backend, prepare_surface
 from .mobius import mobius_balance, mobius_minimize_angles
@@ -230,6 +231,7 @@ def spherical_conformal_map(V, F, *, max_iterations: int = 5, tolerance: float =
     >>> np.allclose(np.linalg.norm(U, axis=1), 1)      # doctest: +SKIP
     True
     """
+    check_options("spherical_conformal_map", locals())
     t0 = time.perf_counter()
     V, F, Vn, orientation = prepare_surface(V, F, validate=validate, name=name)
     if laplacian not in ("cotangent", "intrinsic_delaunay"):

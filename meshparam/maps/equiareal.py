@@ -11,6 +11,7 @@ from ..bijectivity import folded_faces, repair_sphere_folds
 from ..errors import NumericalError
 from ..geometry import face_areas
 from ..laplacian import stretch_corner_weights
+from ..params import check_options
 from ..solvers import SolverName
 from .area_newton import fold_free_step, normalized_stretch_energy, refine_equiareal
 from .gauss_newton import vertex_element_incidence
@@ -149,6 +150,7 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
     ratios. The paper's iteration (4.10) stalls at a biased fixed point; the refinement
     removes the bias (see :mod:`meshparam.maps.area_newton`).
     """
+    check_options("spherical_area_preserving_map", locals())
     if method not in ("refined", "paper"):
         raise ValueError(f"method must be 'refined' or 'paper', got {method!r}")
     t0 = time.perf_counter()
