@@ -73,6 +73,7 @@ def read_surface(path) -> tuple[np.ndarray, np.ndarray]:
         raise MeshReadError(name, f"no such file: {str(path)!r}") from None
     except OSError as exc:
         raise MeshReadError(name, f"cannot read {str(path)!r}: {exc.strerror or exc}") from None
+    _refuse_other_format(data, ext, name)
     V, F = _READERS[ext](data, name)
     V = np.ascontiguousarray(V, dtype=np.float64).reshape(-1, 3)
     F = np.ascontiguousarray(F, dtype=np.int64).reshape(-1, 3)
@@ -130,6 +131,51 @@ def write_surface(path, V, F) -> None:
 # --------------------------------------------------------------------------------------------------
 # shared helpers
 # --------------------------------------------------------------------------------------------------
+#: What a file's first bytes say it is (checked in this order), for the message of a misnamed file.
+_MAGIC = (
+    (re.compile(rb"ply[ \t]*\r?\n"), "PLY", ".ply"),
+    (re.compile(rb"[ \t\r\n]*(ST)?C?N?4?n?OFF(?![A-Za-z])"), "OFF", ".off"),
+    (re.compile(rb"[ \t\r\n]*solid(?![A-Za-z])", re.IGNORECASE), "STL", ".stl"),
+    (re.compile(rb"[ \t\r\n]*MeshVersionFormatted"), "MEDIT tet mesh", ".mesh"),
+    (re.compile(rb"[ \t\r\n]*\$MeshFormat"), "Gmsh", ".msh"),
+    (re.compile(rb"[ \t\r\n]*(<\?xml|<VTKFile)"), "VTK XML", ".vtu"),
+    (re.compile(rb"[ \t\r\n]*# vtk DataFile"), "legacy VTK", ".vtk"),
+)
+_EXT_NAMES = {".obj": "OBJ", ".off": "OFF", ".ply": "PLY", ".stl": "STL", ".mesh": "MEDIT", ".msh": "Gmsh",
+              ".vtu": "VTK XML", ".vtk": "legacy VTK"}
+
+
+def sniff_format(data: bytes) -> tuple[str, str] | None:
+    """``(format name, usual extension)`` that the first bytes of ``data`` announce, or None.
+
+    Only formats with a signature are recognised (OBJ and header-less OFF have none); a binary STL is
+    recognised by its size (84 bytes plus 50 per facet, the count at byte 80).
+    """
+    head = data[:256]
+    for pattern, fmt, ext in _MAGIC:
+        if pattern.match(head):
+            return fmt, ext
+    if len(data) >= 84 and len(data) == 84 + 50 * struct.unpack_from("<I", data, 80)[0]:
+        return "STL", ".stl"
+    return None
+
+
+def _refuse_other_format(data: bytes, ext: str, name: str) -> None:
+    """A MeshReadError when the content announces another format than the extension does."""
+    found = sniff_format(data)
+    if found is None or found[1] == ext or (ext == ".stl" and found[0] == "STL"):
+        return
+    if ext == ".stl" and found[0] != "STL" and data.lstrip()[:5].lower() == b"solid":
+        return
+    start = data[:12].split(b"\n")[0].decode("ascii", "replace").strip()
+    raise MeshReadError(name, f"not {_a(_EXT_NAMES.get(ext, ext))} file: it starts with {start!r}, as "
+                              f"{_a(found[0])} file does; rename it to {found[1]}")
+
+
+def _a(fmt: str) -> str:
+    return ("an " if fmt[:1] in "AEIOSU" else "a ") + fmt  # S: 'an STL'
+
+
 def _decode(data: bytes) -> str:
     return data.decode("utf-8", errors="replace")
 
@@ -186,6 +232,13 @@ def _ints(tokens, name: str, what: str) -> np.ndarray:
             except ValueError:
                 raise MeshReadError(name, f"cannot parse {what} {t!r} as an integer") from None
         raise
+    except OverflowError:  # beyond int64: no file can hold that many vertices
+        big = next(t for t in tokens if not _INT64_MIN <= int(t) <= _INT64_MAX)
+        defect = "index_out_of_range" if "index" in what else "non_triangle_faces"
+        raise MeshValidationError(name, defect, f"{what} {big} is beyond the 64-bit integer range") from None
+
+
+_INT64_MIN, _INT64_MAX = int(np.iinfo(np.int64).min), int(np.iinfo(np.int64).max)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -269,6 +322,8 @@ def _read_off(data: bytes, name: str):
         nv, nf = int(counts[0]), int(counts[1])
     except (ValueError, IndexError):
         raise MeshReadError(name, f"cannot read the vertex and face counts from {' '.join(counts)!r}") from None
+    if nv < 0 or nf < 0:
+        raise MeshReadError(name, f"the header declares {nv} vertices and {nf} faces: counts cannot be negative")
     vlines = lines[pos:pos + nv]
     flines = lines[pos + nv:pos + nv + nf]
     if len(vlines) < nv or len(flines) < nf:
@@ -329,6 +384,8 @@ def _ply_header(data: bytes, name: str):
                 fmt = tok[1]
             elif tok[0] == "element":
                 elements.append((tok[1], int(tok[2]), []))
+                if elements[-1][1] < 0:
+                    raise ValueError
             elif tok[0] == "property" and tok[1] == "list":
                 elements[-1][2].append((tok[4], _PLY_TYPES[tok[2]], _PLY_TYPES[tok[3]]))
             elif tok[0] == "property":
@@ -344,6 +401,7 @@ def _ply_header(data: bytes, name: str):
 
 def _ply_ascii_element(tokens, pos, count, props, name, elem):
     """Values of one element from the token stream: dict name -> (count, k) array or list of lists."""
+    _check_ply_count(count, len(props), len(tokens) - pos, "values", name, elem)
     if all(p[2] is None for p in props):
         k = len(props)
         block = tokens[pos:pos + count * k]
@@ -370,12 +428,21 @@ def _ply_ascii_element(tokens, pos, count, props, name, elem):
                     if len(out[pname][-1]) != n:
                         raise IndexError
                     pos += 1 + n
-    except (IndexError, ValueError):
+    except (IndexError, ValueError, OverflowError):
         raise MeshReadError(name, f"cannot parse PLY element {elem!r} near token {pos}") from None
     return out, pos
 
 
+def _check_ply_count(count: int, least: int, available: int, unit: str, name: str, elem: str) -> None:
+    """Refuse an element count the rest of the file cannot hold (``least`` ``unit`` per element)."""
+    if count * least > available:
+        raise MeshReadError(name, f"the PLY header declares {count} {elem} elements, but the file holds only "
+                                  f"{available} {unit} after it (at least {least} per element)")
+
+
 def _ply_binary_element(data, pos, count, props, name, elem, endian):
+    least = sum(np.dtype(t).itemsize for _, t, _ in props)  # a list takes at least its count
+    _check_ply_count(count, least, len(data) - pos, "bytes", name, elem)
     fields = []
     for pname, t, item in props:
         if item is None:

@@ -25,6 +25,7 @@ import numpy as np
 
 from .atomic import atomic_path
 from .errors import MeshParamError, MeshReadError, MeshValidationError
+from .io import _refuse_other_format
 
 __all__ = ["TET_FORMATS", "read_tet_mesh", "write_tet_mesh"]
 
@@ -95,12 +96,19 @@ def read_tet_mesh(path) -> tuple[np.ndarray, np.ndarray]:
     if not path.is_file() or not os.access(path, os.R_OK):
         raise MeshReadError(name, f"cannot read {str(path)!r}: not a readable file")
     try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise MeshReadError(name, f"cannot read {str(path)!r}: {exc.strerror or exc}") from None
+    _refuse_other_format(data, ext, name)
+    _check_declared_counts(data, ext, name)
+    try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # meshio warns about skipped MEDIT keywords
             # the format module's reader: meshio.read() prints and calls sys.exit(1) on a ReadError
             mesh = getattr(meshio, _READ_FORMAT[ext]).read(str(path))
     except Exception as exc:  # meshio raises ReadError, ValueError, IndexError, ... on bad input
-        reason = f"{type(exc).__name__}: {str(exc).strip()}" if str(exc).strip() else f"meshio {type(exc).__name__}"
+        text = " ".join(str(exc).split())  # one line
+        reason = f"{type(exc).__name__}: {text}" if text else f"meshio {type(exc).__name__}"
         raise MeshReadError(name, f"cannot parse {str(path)!r} as {_READ_FORMAT[ext]}: {reason}") from None
 
     points = np.asarray(mesh.points)
@@ -240,3 +248,44 @@ def _medit_points_float64(path: Path, V32: np.ndarray) -> np.ndarray:
     if not np.allclose(V, V32, rtol=1e-6, atol=1e-30 + 1e-6 * np.abs(V32).max()):
         return V32
     return np.ascontiguousarray(V)
+
+
+# --------------------------------------------------------------------------------------------------
+# declared counts: refused before meshio allocates arrays of that size
+# --------------------------------------------------------------------------------------------------
+#: Numbers per item of a MEDIT block (each number takes at least 2 bytes: a digit and a separator).
+_MEDIT_NUMBERS = {"Vertices": 4, "Tetrahedra": 5, "Triangles": 4, "Edges": 3, "Quadrilaterals": 5, "Hexahedra": 9,
+                  "Prisms": 7, "Pyramids": 6}
+_MEDIT_COUNT = re.compile(rb"^[ \t]*([A-Za-z]+)[ \t]*(?:\r?\n[ \t]*|[ \t]+)([+-]?\d+)[ \t]*\r?$", re.MULTILINE)
+_GMSH_COUNT = re.compile(rb"^\$(Nodes|Elements)[ \t]*\r?\n[ \t]*([+-]?\d+)(?:[ \t]+([+-]?\d+))?", re.MULTILINE)
+_VTK_COUNT = re.compile(rb"^[ \t]*(POINTS|CELLS|CELL_TYPES|POLYGONS|LINES|VERTICES)[ \t]+([+-]?\d+)(?:[ \t]+([+-]?\d+))?",
+                        re.MULTILINE | re.IGNORECASE)
+
+
+def _declared_counts(data: bytes, ext: str):
+    """``(keyword, count, bytes per item at least)`` of the counts a file's headers declare."""
+    if ext == ".mesh":
+        for m in _MEDIT_COUNT.finditer(data):
+            key = m.group(1).decode("ascii")
+            if key not in ("MeshVersionFormatted", "Dimension"):
+                yield key, int(m.group(2)), 2 * _MEDIT_NUMBERS.get(key, 1)
+    elif ext == ".msh":  # 2.2: "$Nodes\n count"; 4.1: "$Nodes\n blocks count min max"
+        for m in _GMSH_COUNT.finditer(data):
+            key = m.group(1).decode("ascii")
+            for value in (m.group(2), m.group(3)):
+                if value is not None:
+                    yield f"${key}", int(value), 8 if key == "Nodes" else 6
+    elif ext == ".vtk":
+        for m in _VTK_COUNT.finditer(data):
+            key = m.group(1).decode("ascii").upper()
+            for value in (m.group(2), m.group(3)):
+                if value is not None:
+                    yield key, int(value), 6 if key == "POINTS" else 1
+
+
+def _check_declared_counts(data: bytes, ext: str, name: str) -> None:
+    """Refuse a count that is negative or more than the file's size can hold (MeshReadError, exit 3)."""
+    for key, count, least in _declared_counts(data, ext):
+        if count < 0 or count * least > len(data):
+            raise MeshReadError(name, f"the file declares {count} items in {key}, more than its {len(data)} bytes "
+                                      f"can hold (at least {least} bytes per item)")

@@ -1,0 +1,148 @@
+"""Counts a file cannot hold, integers beyond int64 and misnamed files (issue 15, items 1, 2, 8)."""
+from __future__ import annotations
+
+import re
+
+import meshio
+import numpy as np
+import pytest
+
+from meshparam.cli import main
+from meshparam.errors import MeshReadError, MeshValidationError
+from meshparam.io import read_surface, sniff_format, write_surface
+from meshparam.tetio import read_tet_mesh, write_tet_mesh
+from tetmeshes import cube_grid
+
+V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]])
+F = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+OFF_TEXT = "OFF\n4 4 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 2 1\n3 0 1 3\n3 0 3 2\n3 1 2 3\n"
+OBJ_TEXT = "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n"
+PLY_ASCII = ("ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\n"
+             "element face 4\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n"
+             "3 0 2 1\n3 0 1 3\n3 0 3 2\n3 1 2 3\n")
+TERA = "1000000000000"
+
+
+@pytest.mark.parametrize("element", ["vertex", "face"])
+def test_ply_ascii_count_beyond_the_file_is_refused(tmp_path, element):
+    path = tmp_path / "big.ply"
+    path.write_text(PLY_ASCII.replace(f"element {element} 4", f"element {element} {TERA}"))
+    with pytest.raises(MeshReadError, match=rf"declares {TERA} {element} elements, but the file holds only \d+ values"):
+        read_surface(path)
+
+
+@pytest.mark.parametrize("element", ["vertex", "face"])
+def test_ply_binary_count_beyond_the_file_is_refused(tmp_path, element):
+    path = tmp_path / "t.ply"
+    write_surface(path, V, F)
+    path.write_bytes(path.read_bytes().replace(f"element {element} 4".encode(), f"element {element} {TERA}".encode()))
+    with pytest.raises(MeshReadError, match=rf"declares {TERA} {element} elements, but the file holds only \d+ bytes"):
+        read_surface(path)
+
+
+def test_ply_negative_count_and_infinite_list_length(tmp_path):
+    path = tmp_path / "t.ply"
+    path.write_text(PLY_ASCII.replace("element face 4", "element face -4"))
+    with pytest.raises(MeshReadError, match="element face -4"):
+        read_surface(path)
+    path.write_text(PLY_ASCII.replace("3 1 2 3", "inf 1 2 3"))
+    with pytest.raises(MeshReadError, match="cannot parse PLY element 'face'"):
+        read_surface(path)
+
+
+def test_the_cli_refuses_a_tera_face_ply_with_exit_3(tmp_path, capsys):
+    path = tmp_path / "big.ply"
+    path.write_text(PLY_ASCII.replace("element face 4", f"element face {TERA}"))
+    assert main(["sphere", str(path), str(tmp_path / "out.ply"), "-q"]) == 3
+    err = capsys.readouterr().err
+    assert "big.ply" in err and TERA in err and len(err.strip().splitlines()) == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["big.ply"]
+
+
+def test_off_counts_must_not_be_negative(tmp_path):
+    path = tmp_path / "t.off"
+    path.write_text(OFF_TEXT.replace("4 4 0", "-1 4 0"))
+    with pytest.raises(MeshReadError, match="counts cannot be negative"):
+        read_surface(path)
+    path.write_text(OFF_TEXT.replace("4 4 0", f"4 {TERA} 0"))
+    with pytest.raises(MeshReadError, match=f"declares 4 vertices and {TERA} faces"):
+        read_surface(path)
+
+
+@pytest.mark.parametrize("suffix, text", [(".obj", OBJ_TEXT.replace("f 2 3 4", "f 2 3 " + "1" + "0" * 29)),
+                                          (".off", OFF_TEXT.replace("3 1 2 3", "3 1 2 " + "1" + "0" * 29))])
+def test_an_index_beyond_int64_is_index_out_of_range(tmp_path, suffix, text):
+    path = tmp_path / f"t{suffix}"
+    path.write_text(text)
+    with pytest.raises(MeshValidationError, match="index_out_of_range: face index 10{29} is beyond") as info:
+        read_surface(path)
+    assert info.value.defect == "index_out_of_range" and info.value.exit_code == 3
+
+
+def _tet_files(tmp_path):
+    Vt, T = cube_grid(2)
+    write_tet_mesh(tmp_path / "c.mesh", Vt, T)
+    write_tet_mesh(tmp_path / "c.msh", Vt, T)
+    write_tet_mesh(tmp_path / "c.vtk", Vt, T)
+    mesh = meshio.read(tmp_path / "c.vtk")
+    meshio.gmsh.write(tmp_path / "a.msh", mesh, fmt_version="2.2", binary=False)
+    meshio.vtk.write(tmp_path / "a.vtk", mesh, binary=False)
+    return len(Vt), len(T)
+
+
+@pytest.mark.filterwarnings("ignore")
+@pytest.mark.parametrize("name, pattern, replacement", [
+    ("c.mesh", r"Vertices\n27", f"Vertices\n{TERA}"),
+    ("c.mesh", r"Tetrahedra\n48", "Tetrahedra\n1000000000"),
+    ("c.mesh", r"Vertices\n27", "Vertices\n-27"),
+    ("c.msh", r"\$Nodes\n27", f"$Nodes\n{TERA}"),
+    ("a.msh", r"\$Nodes\n27", "$Nodes\n100000000"),
+    ("a.msh", r"\$Elements\n\d+", f"$Elements\n{TERA}"),
+    ("c.vtk", r"POINTS 27", "POINTS 100000000"),
+    ("a.vtk", r"CELLS \d+", f"CELLS {TERA}"),
+])
+def test_tet_formats_refuse_counts_beyond_the_file(tmp_path, name, pattern, replacement):
+    _tet_files(tmp_path)
+    path = tmp_path / name
+    data, n = re.subn(pattern.encode(), replacement.encode(), path.read_bytes(), count=1)
+    assert n == 1
+    path.write_bytes(data)
+    with pytest.raises(MeshReadError, match=r"declares -?\d+ items in .*, more than its \d+ bytes can hold"):
+        read_tet_mesh(path)
+
+
+@pytest.mark.parametrize("content, suffix, message", [
+    (PLY_ASCII, ".obj", "not an OBJ file: it starts with 'ply', as a PLY file does; rename it to .ply"),
+    (OFF_TEXT, ".ply", "not a PLY file: it starts with 'OFF', as an OFF file does; rename it to .off"),
+    (PLY_ASCII, ".stl", "not an STL file: it starts with 'ply'"),
+    (OFF_TEXT, ".obj", "not an OBJ file: it starts with 'OFF'"),
+])
+def test_a_misnamed_surface_says_what_it_is(tmp_path, content, suffix, message):
+    path = tmp_path / f"m{suffix}"
+    path.write_text(content)
+    with pytest.raises(MeshReadError, match=re.escape(message)):
+        read_surface(path)
+
+
+def test_a_misnamed_tet_mesh_says_what_it_is(tmp_path):
+    path = tmp_path / "m.mesh"
+    path.write_text(PLY_ASCII)
+    with pytest.raises(MeshReadError, match=re.escape("not a MEDIT file: it starts with 'ply'")):
+        read_tet_mesh(path)
+    Vt, T = cube_grid(1)
+    write_tet_mesh(tmp_path / "c.mesh", Vt, T)
+    (tmp_path / "c.obj").write_bytes((tmp_path / "c.mesh").read_bytes())
+    with pytest.raises(MeshReadError, match=re.escape("as a MEDIT tet mesh file does; rename it to .mesh")):
+        read_surface(tmp_path / "c.obj")
+
+
+def test_sniff_format_knows_the_signatures(tmp_path):
+    write_surface(tmp_path / "b.stl", V, F)
+    assert sniff_format((tmp_path / "b.stl").read_bytes()) == ("STL", ".stl")
+    assert sniff_format(PLY_ASCII.encode()) == ("PLY", ".ply")
+    assert sniff_format(OFF_TEXT.encode()) == ("OFF", ".off")
+    assert sniff_format(OBJ_TEXT.encode()) is None
+    # an OBJ still reads, and so does every format written under its own name
+    for suffix in (".obj", ".off", ".ply", ".stl"):
+        write_surface(tmp_path / f"r{suffix}", V, F)
+        assert read_surface(tmp_path / f"r{suffix}")[1].shape == (4, 3)
