@@ -49,7 +49,7 @@ class _Console:
         print(f"meshparam: warning: {message}", file=sys.stderr, flush=True)
 
     def error(self, message: str) -> None:
-        print(f"meshparam: error: {message}", file=sys.stderr, flush=True)
+        print(f"meshparam: error: {' '.join(str(message).split())}", file=sys.stderr, flush=True)
 
     def result(self, text: str) -> None:
         sys.stdout.write(text if text.endswith("\n") else text + "\n")
@@ -275,6 +275,9 @@ def _apply(args, console) -> int:
         raise _Usage(f"--report {report_to!r} would overwrite IN or OUT")
     if not out.parent.is_dir():
         raise _Usage(f"OUT {str(out)!r}: folder {str(out.parent)!r} does not exist")
+    _writable(out.parent, f"OUT {str(out)!r}")
+    if report_to not in (None, "-"):
+        _writable(Path(report_to).parent, f"--report {report_to!r}")
     from meshparam.io import SURFACE_FORMATS
 
     if out.suffix.lower() not in TET_EXTENSIONS and out.suffix.lower() not in SURFACE_FORMATS:
@@ -332,8 +335,18 @@ def _run_pipeline(args, console) -> int:
     outdir = Path(args.outdir)
     if outdir.exists() and not outdir.is_dir():
         raise _Usage(f"OUTDIR {str(outdir)!r} exists and is not a folder")
+    _writable(outdir, f"OUTDIR {str(outdir)!r}")
     run_pipeline(args.pipeline, args.input, outdir, progress=console.progress, overrides=overrides or None)
     return 0
+
+
+def _writable(folder: Path, what: str) -> None:
+    """Usage error (exit 2, before any work) when no file can be created in ``folder``."""
+    from meshparam.atomic import writable_folder_error
+
+    why = writable_folder_error(folder)
+    if why is not None:
+        raise _Usage(f"{what} cannot be written: {why}")
 
 
 run_list = _guarded(_list)

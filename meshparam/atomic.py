@@ -18,6 +18,27 @@ def temporary_path(target) -> Path:
     return target.parent / f".{target.stem}.{secrets.token_hex(6)}.tmp{target.suffix}"
 
 
+def writable_folder_error(folder) -> str | None:
+    """Why no file can be created in ``folder`` (or its nearest existing ancestor, where it is missing), or None.
+
+    Creates and removes a hidden probe file: permission bits alone do not tell (root, read-only mounts,
+    ``/proc``).
+    """
+    folder = Path(folder)
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    if not folder.is_dir():
+        return f"{str(folder)!r} is not a folder"
+    probe = folder / f".meshparam-probe.{secrets.token_hex(6)}.tmp"
+    try:
+        fd = os.open(probe, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600)
+    except OSError as exc:
+        return f"cannot create files in {str(folder)!r}: {exc.strerror or exc}"
+    os.close(fd)
+    _discard(probe)
+    return None
+
+
 def _discard(tmp: Path) -> None:
     try:
         os.unlink(tmp)
@@ -86,6 +107,9 @@ class StagedOutputs:
 
     def __exit__(self, exc_type, exc, tb):
         if exc_type is not None:
+            if isinstance(exc, OSError) and exc.filename is not None:  # name the target, not its temporary file
+                targets = {str(tmp): str(target) for tmp, target in self._staged}
+                exc.filename = targets.get(str(exc.filename), exc.filename)
             self.discard()
         else:
             self.commit()

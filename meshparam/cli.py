@@ -105,8 +105,8 @@ class Console:
         print(f"{PROG}: warning: {message}", file=sys.stderr, flush=True)
 
     def error(self, message: str) -> None:
-        """``meshparam: error: <message>`` on stderr."""
-        print(f"{PROG}: error: {message}", file=sys.stderr, flush=True)
+        """``meshparam: error: <message>`` on stderr, on one line."""
+        print(f"{PROG}: error: {' '.join(str(message).split())}", file=sys.stderr, flush=True)
 
     def result(self, text: str) -> None:
         """Machine-readable output on stdout."""
@@ -430,6 +430,16 @@ def _check_folder(path: Path, flag: str) -> None:
         raise UsageError(f"{flag} {str(path)!r}: folder {str(folder)!r} does not exist")
     if path.is_dir():
         raise UsageError(f"{flag} {str(path)!r} is a folder, expected a file name")
+    _check_writable(path, flag, folder)
+
+
+def _check_writable(path: Path, flag: str, folder: Path | None = None) -> None:
+    """Usage error (exit 2, before any work) when no file can be created in ``folder`` (default ``path``)."""
+    from .atomic import writable_folder_error
+
+    why = writable_folder_error(path if folder is None else folder)
+    if why is not None:
+        raise UsageError(f"{flag} {str(path)!r} cannot be written: {why}")
 
 
 def _same_file(a: Path, b: Path) -> bool:

@@ -149,6 +149,7 @@ def run_partition(args, console) -> int:
     folder = Path(args.output)
     if folder.exists() and not folder.is_dir():
         raise _cli.UsageError(f"OUTDIR {str(folder)!r} exists and is not a folder")
+    _cli._check_writable(folder, "OUTDIR")
     check_options("equal_volume_partition", {"parts": args.parts, "scheme": args.scheme}, flags=True)
     picture = args.picture and _matplotlib(console)
     V, T, info, name, seconds, tet_report = _load_solid(args, src, console)
@@ -167,13 +168,13 @@ def run_partition(args, console) -> int:
     with StagedOutputs() as staged:
         t = time.perf_counter()
         if tet_report is not None:
-            write_tet_mesh(staged.path_for(folder / f"solid{text}"), V, info.T)
-        write_tet_mesh(staged.path_for(folder / f"ball{text}"), U, T)  # IN's tet rows, as 'meshparam ball' writes them
+            write_tet_mesh(staged.path_for(folder / f"solid{text}"), V, info.T, atomic=False)
+        write_tet_mesh(staged.path_for(folder / f"ball{text}"), U, T, atomic=False)  # IN's tet rows, as 'meshparam ball' writes them
         for k, ((Vs, Fs), (Vt, Tt)) in enumerate(zip(part.surfaces, part.solids)):
             stem = f"part_{k:0{digits}d}"
-            write_surface(staged.path_for(folder / f"{stem}{sext}"), Vs, Fs)
+            write_surface(staged.path_for(folder / f"{stem}{sext}"), Vs, Fs, atomic=False)
             if args.tets:
-                write_tet_mesh(staged.path_for(folder / f"{stem}{text}"), Vt, Tt)
+                write_tet_mesh(staged.path_for(folder / f"{stem}{text}"), Vt, Tt, atomic=False)
             entries.append({"index": k, "surface": str(folder / f"{stem}{sext}"),
                             "tets": str(folder / f"{stem}{text}") if args.tets else None,
                             "volume": float(part.volumes[k] * part.volume), "volume_normalized": float(part.volumes[k]),
@@ -247,11 +248,11 @@ def run_hollow(args, console) -> int:
     topology = surface_topology(*h.shell)
     with StagedOutputs() as staged:
         t = time.perf_counter()
-        write_surface(staged.path_for(out), *h.shell)
+        write_surface(staged.path_for(out), *h.shell, atomic=False)
         if cavity_path is not None:
-            write_surface(staged.path_for(cavity_path), *h.cavity)
+            write_surface(staged.path_for(cavity_path), *h.cavity, atomic=False)
         if tets_path is not None:
-            write_tet_mesh(staged.path_for(tets_path), *h.shell_solid)
+            write_tet_mesh(staged.path_for(tets_path), *h.shell_solid, atomic=False)
         seconds["write"] = time.perf_counter() - t
         if picture is not None:
             from .apps.pictures import render_shell_section

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from . import __version__
 from .atomic import StagedOutputs
-from .cli import METHODS, Console, UsageError, _resolve_solver, _validate
+from .cli import METHODS, Console, UsageError, _check_writable, _resolve_solver, _validate
 from .cli_sphere import _map, _summary, sphere_report
 from .io import read_surface, write_surface
 
@@ -22,6 +22,7 @@ def run_demo(args, console: Console) -> int:
     folder = Path(args.out)
     if folder.exists() and not folder.is_dir():
         raise UsageError(f"--out {str(folder)!r} exists and is not a folder")
+    _check_writable(folder, "--out")
     methods = METHODS if args.method == "both" else (args.method,)
     solver = _resolve_solver("auto")
     from .render import matplotlib_available
@@ -47,7 +48,7 @@ def run_demo(args, console: Console) -> int:
                 target = folder / f"spot_{method}.obj"
                 console.progress(f"writing {target}")
                 t = time.perf_counter()
-                write_surface(staged.path_for(target), result.U, F)
+                write_surface(staged.path_for(target), result.U, F, atomic=False)
                 seconds = {"read": t_read, "validate": t_validate, "map": t_map,
                            "write": time.perf_counter() - t}
                 seconds["total"] = sum(seconds.values())

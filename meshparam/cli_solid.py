@@ -40,7 +40,7 @@ def run_tetrahedralize(args, console: Console) -> int:
     with StagedOutputs() as staged:
         t = time.perf_counter()
         console.progress(f"writing {out}")
-        write_tet_mesh(staged.path_for(out), Vt, Tt)
+        write_tet_mesh(staged.path_for(out), Vt, Tt, atomic=False)
         seconds["write"] = time.perf_counter() - t
         seconds["total"] = time.perf_counter() - t_start
         report = {"meshparam_version": __version__, "command": "tetrahedralize", "input": str(src),
@@ -230,11 +230,11 @@ def run_ball(args, console: Console) -> int:
         if solid_path is not None:
             t = time.perf_counter()
             console.progress(f"writing {solid_path}")
-            write_tet_mesh(staged.path_for(solid_path), V, T)
+            write_tet_mesh(staged.path_for(solid_path), V, T, atomic=False)
             seconds["write_solid"] = time.perf_counter() - t
         t = time.perf_counter()
         console.progress(f"writing {out}")
-        write_tet_mesh(staged.path_for(out), result.U, T)  # IN's tets, row for row, orientation as in IN
+        write_tet_mesh(staged.path_for(out), result.U, T, atomic=False)  # IN's tets, row for row, orientation as in IN
         seconds["write"] = time.perf_counter() - t
         if histogram is not None:
             t = time.perf_counter()

@@ -12,7 +12,7 @@ from .cli import (Console, UsageError, _check_mesh_target, _check_targets, _requ
                   _validate)
 from .io import read_surface, write_surface
 
-__all__ = ["run_sphere", "sphere_report"]
+__all__ = ["run_sphere", "sphere_report", "written_radius_error"]
 
 
 def run_sphere(args, console: Console) -> int:
@@ -51,10 +51,12 @@ def run_sphere(args, console: Console) -> int:
     with StagedOutputs() as staged:
         t = time.perf_counter()
         console.progress(f"writing {out}")
+        written = written_radius_error(result.U, out)
         if out.suffix.lower() == ".stl":
-            console.progress("  note: STL stores float32 corners per facet and no vertex rows: radii are exact "
-                             "to about 1e-7, and the rows read back follow IN's only if IN is STL too")
-        write_surface(staged.path_for(out), result.U, F)
+            console.warning(f"{out}: STL stores float32 corners per facet and no vertex rows: the radii written are "
+                            f"off 1 by up to {written['output_radius_error_max']:.2g} (not 1e-15), and the rows read "
+                            "back follow IN's only if IN is STL too; write PLY (or OBJ, OFF) for exact coordinates")
+        write_surface(staged.path_for(out), result.U, F, atomic=False)
         seconds["write"] = time.perf_counter() - t
         if picture is not None:
             t = time.perf_counter()
@@ -67,6 +69,7 @@ def run_sphere(args, console: Console) -> int:
         seconds["total"] = time.perf_counter() - t_start
         report = sphere_report(src, out, V, F, info, result, method=args.method,
                                algorithm=args.algorithm, solver=solver, seconds=seconds)
+        report.update(written)
         text = json.dumps(report, indent=2)
         if report_path is not None:
             with open(staged.path_for(report_path), "x", encoding="utf-8") as fh:
@@ -77,6 +80,17 @@ def run_sphere(args, console: Console) -> int:
     if args.report == "-":
         console.result(text)
     return 0
+
+
+def written_radius_error(U, out: Path) -> dict:
+    """``output_precision`` (``float32`` for STL, else ``float64``) and ``output_radius_error_max``: the
+    largest | |u| - 1 | of the coordinates as OUT stores them (STL rounds them to float32: about 4e-8)."""
+    import numpy as np
+
+    stl = out.suffix.lower() == ".stl"
+    stored = np.asarray(U, dtype=np.float32).astype(np.float64) if stl else np.asarray(U, dtype=np.float64)
+    error = float(np.abs(np.linalg.norm(stored, axis=1) - 1.0).max()) if len(stored) else 0.0
+    return {"output_precision": "float32" if stl else "float64", "output_radius_error_max": error}
 
 
 def sphere_report(src: Path, out: Path | None, V, F, info, result, *, method: str, algorithm, solver: str,

@@ -82,7 +82,7 @@ def read_surface(path) -> tuple[np.ndarray, np.ndarray]:
     return V, F
 
 
-def write_surface(path, V, F) -> None:
+def write_surface(path, V, F, *, atomic: bool = True) -> None:
     """Write a triangle surface atomically, the format chosen by the extension.
 
     Parameters
@@ -94,6 +94,9 @@ def write_surface(path, V, F) -> None:
     V : (n, 3) float array
     F : (m, 3) int array
         0-based triangles.
+    atomic : bool
+        Write to a temporary file beside ``path`` and rename it into place (default). ``False`` writes
+        ``path`` itself, for a path that is already a temporary one (:class:`meshparam.atomic.StagedOutputs`).
 
     Raises
     ------
@@ -125,7 +128,11 @@ def write_surface(path, V, F) -> None:
         raise MeshParamError(
             f"{path.name}: F indices must lie in [0, {len(V) - 1}], got [{F.min()}, {F.max()}]"
         )
-    write_atomic(path, lambda fh: _WRITERS[ext](fh, V, F))
+    if atomic:
+        write_atomic(path, lambda fh: _WRITERS[ext](fh, V, F))
+    else:
+        with open(path, "xb") as fh:
+            _WRITERS[ext](fh, V, F)
 
 
 # --------------------------------------------------------------------------------------------------

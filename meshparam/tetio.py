@@ -150,7 +150,7 @@ def read_tet_mesh(path) -> tuple[np.ndarray, np.ndarray]:
     return V, T
 
 
-def write_tet_mesh(path, V, T, *, boundary_faces=None) -> None:
+def write_tet_mesh(path, V, T, *, boundary_faces=None, atomic: bool = True) -> None:
     """Write a tetrahedral mesh atomically, the format chosen by the extension.
 
     Parameters
@@ -166,6 +166,9 @@ def write_tet_mesh(path, V, T, *, boundary_faces=None) -> None:
         Triangles written as a second cell block after the tets (e.g. the outward boundary from
         :func:`meshparam.tetvalidation.boundary_faces`). Readers that expect them (TetGen-style MEDIT
         files) get them; :func:`read_tet_mesh` ignores them.
+    atomic : bool
+        Write to a temporary file beside ``path`` and rename it into place (default). ``False`` writes
+        ``path`` itself, for a path that is already a temporary one (:class:`meshparam.atomic.StagedOutputs`).
 
     Raises
     ------
@@ -205,6 +208,11 @@ def write_tet_mesh(path, V, T, *, boundary_faces=None) -> None:
     if fmt != "gmsh22":
         cell_data = {}
     mesh = meshio.Mesh(V, cells, cell_data=cell_data)
+    if not atomic:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            meshio.write(path, mesh, file_format=fmt)
+        return
     with atomic_path(path) as tmp, warnings.catch_warnings():
         warnings.simplefilter("ignore")
         meshio.write(tmp, mesh, file_format=fmt)
