@@ -56,7 +56,7 @@ from .registry import apply, get_filter
 from .spec import json_value
 from .store import TET_EXTENSIONS, load_mesh, save_current_mesh, tet_mesh
 
-__all__ = ["load_pipeline", "run_pipeline", "shipped_pipelines"]
+__all__ = ["inside", "load_pipeline", "run_pipeline", "shipped_pipelines"]
 
 STEP_KEYS = {"filter", "native", "params", "save", "comment"}
 TOP_KEYS = {"name", "description", "steps", "output", "comment"}
@@ -105,6 +105,9 @@ def load_pipeline(source) -> dict:
         except (ValueError, UnicodeDecodeError) as exc:
             raise PipelineError(f"{where}: not valid {'TOML' if path.suffix.lower() == '.toml' else 'JSON'}: "
                                 f"{exc}") from None
+        except RecursionError:
+            raise PipelineError(f"{where}: not valid {'TOML' if path.suffix.lower() == '.toml' else 'JSON'}: "
+                                "nested too deeply") from None
         if isinstance(data, dict):
             data.setdefault("name", path.stem)
     check_pipeline(data, where=where)
@@ -125,6 +128,8 @@ def check_pipeline(data, *, where: str = "pipeline") -> list[dict]:
     extra = set(data) - TOP_KEYS
     if extra:
         raise PipelineError(f"{where}: unknown key(s) {', '.join(sorted(extra))}; allowed: {', '.join(sorted(TOP_KEYS))}")
+    if "name" in data:
+        _plain_name(f"{where}: name", data["name"])  # part of the default output names
     steps = data.get("steps")
     if not isinstance(steps, list) or not steps:
         raise PipelineError(f"{where}: 'steps' must be a non-empty list")
@@ -223,9 +228,30 @@ def _native_value(at, name, key, value):
 
 
 def _plain_name(at, value) -> str:
-    if not isinstance(value, str) or not value or Path(value).name != value or value in (".", ".."):
-        raise PipelineError(f"{at}: {value!r} must be a plain file name (written into the output folder)")
+    if not isinstance(value, str) or not _is_plain(value):
+        shown = repr(value) if isinstance(value, (str, int, float, bool)) or value is None else type(value).__name__
+        raise PipelineError(f"{at}: {shown} must be a plain file name (written into the output folder)")
     return value
+
+
+def _is_plain(name: str) -> bool:
+    """A file name without a folder part: no separator (of either platform), not '.', '..' or empty, no NUL."""
+    return bool(name) and name not in (".", "..") and not set(name) & {"/", "\\", "\0"} and Path(name).name == name
+
+
+def inside(outdir: Path, name: str) -> Path:
+    """``outdir / name``, or a PipelineError unless that is a file directly inside ``outdir`` once every
+    symbolic link is resolved (a link at ``name`` that leads out of the folder is refused)."""
+    outdir = Path(outdir)
+    if not _is_plain(name):
+        raise PipelineError(f"{name!r} is not a plain file name: refusing to write outside the output folder "
+                            f"{str(outdir)!r}")
+    target = outdir / name
+    root = outdir.resolve()
+    if target.resolve().parent != root:
+        raise PipelineError(f"{name!r} would be written outside the output folder {str(outdir)!r} (it resolves to "
+                            f"{str(target.resolve())!r})")
+    return target
 
 
 def _check_save(at, name, save):
@@ -272,7 +298,7 @@ def _jsonable(outputs: dict, outdir: Path, prefix: str) -> dict:
     out = {}
     for key, value in outputs.items():
         if isinstance(value, np.ndarray):
-            path = outdir / f"{prefix}_{key}.npy"
+            path = inside(outdir, f"{prefix}_{key}.npy")
             write_atomic(path, lambda fh, v=value: np.save(fh, v))
             out[key] = {"array": path.name, "shape": list(value.shape), "dtype": str(value.dtype)}
         elif isinstance(value, dict):
@@ -318,13 +344,14 @@ def _save(ms, outdir: Path, mesh_name: str | None, tet_name: str | None, *, tets
     if tets_beside and mesh_name is not None:
         tet_name = Path(mesh_name).stem + ".mesh"
     if mesh_name is not None:
-        return save_current_mesh(ms, outdir / mesh_name, tet_path=None if tet_name is None else outdir / tet_name)
+        return save_current_mesh(ms, inside(outdir, mesh_name),
+                                 tet_path=None if tet_name is None else inside(outdir, tet_name))
     written = {"mesh": None, "tet_mesh": None}
     tets = tet_mesh(ms)
     if tets is not None and tet_name is not None:
         from meshparam.tetio import write_tet_mesh
 
-        write_tet_mesh(outdir / tet_name, tets[0], tets[1])
+        write_tet_mesh(inside(outdir, tet_name), tets[0], tets[1])
         written["tet_mesh"] = str(outdir / tet_name)
     return written
 
@@ -376,9 +403,10 @@ def run_pipeline(pipeline, input_path, outdir, *, progress=None, overrides: dict
     stem = f"{src.stem}_{name}"
     mesh_name = output.get("mesh") or stem + (".obj" if src.suffix.lower() in TET_EXTENSIONS else src.suffix)
     tet_name = output.get("tet_mesh") or stem + ".mesh"
-    for target in [mesh_name, tet_name] + [s["save"][k] for s in steps if s["save"] for k in ("mesh", "tet_mesh")
-                                           if s["save"].get(k)]:
-        if (outdir / target).resolve() == src.resolve():
+    saved = [s["save"][k] for s in steps if s["save"] for k in ("mesh", "tet_mesh") if s["save"].get(k)]
+    reports = [f"step_{i:02d}_{s['filter']}.json" for i, s in enumerate(steps, 1)] + ["pipeline_report.json"]
+    for target in [mesh_name, tet_name] + saved + reports:
+        if inside(outdir, target).resolve() == src.resolve():
             raise PipelineError(f"{name}: output {target!r} would overwrite the input {str(src)!r}")
 
     ms = pymeshlab.MeshSet()
@@ -422,17 +450,17 @@ def run_pipeline(pipeline, input_path, outdir, *, progress=None, overrides: dict
             report["error"] = {"type": type(exc).__name__, "message": str(exc),
                                "exit_code": getattr(exc, "exit_code", 1)}
             reports.append(report)
-            write_json(outdir / f"{prefix}.json", report)
-            write_json(outdir / "pipeline_report.json", summary)
+            write_json(inside(outdir, f"{prefix}.json"), report)
+            write_json(inside(outdir, "pipeline_report.json"), summary)
             say(f"step {i}/{n}: {step['filter']} failed: {exc}")
             raise
         reports.append(report)
-        write_json(outdir / f"{prefix}.json", report)
+        write_json(inside(outdir, f"{prefix}.json"), report)
         say(f"step {i}/{n}: {step['filter']} done in {report['seconds']:.2f} s")
     has_tets = tet_mesh(ms) is not None
     summary["outputs"] = _save(ms, outdir, mesh_name, tet_name if has_tets else None, tets_beside=False)
     summary["ok"] = True
-    write_json(outdir / "pipeline_report.json", summary)
+    write_json(inside(outdir, "pipeline_report.json"), summary)
     say(f"{name}: wrote {summary['outputs']['mesh']}"
         + (f" and {summary['outputs']['tet_mesh']}" if summary["outputs"]["tet_mesh"] else ""))
     return reports
