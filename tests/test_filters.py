@@ -445,18 +445,30 @@ def test_shipped_repair_then_sphere_map(tmp_path):
     assert (tmp_path / "repaired.ply").exists()
 
 
-def test_shipped_tetrahedralize_then_ball_map(tmp_path):
+def test_shipped_tetrahedralize_then_ball_map(tmp_path, monkeypatch):
+    """The shipped pipeline end to end on fixed tets: fTetWild's output differs from run to run (and with it
+    the map's figures), so its call returns the shared spot_tet solid here and every figure is reproducible."""
+    import types
+
+    import meshparam.tetrahedralize as tetrahedralize_module
     from meshparam.tetio import read_tet_mesh
-    from meshparam.tetrahedralize import import_pytetwild
     from meshparam.tetvalidation import boundary_faces
 
-    try:
-        import_pytetwild()
-    except BackendUnavailableError as exc:
-        pytest.skip(str(exc))
+    Vf, Tf = read_tet_mesh(need(SPOT_TET))
+    calls = []
+
+    def fixed_tets(V, F, **options):
+        calls.append(options)
+        return Vf.copy(), Tf.astype(np.int32)
+
+    monkeypatch.setattr(tetrahedralize_module, "import_pytetwild",
+                        lambda: types.SimpleNamespace(tetrahedralize=fixed_tets, __version__="fixed"))
     reports = filters.run_pipeline("tetrahedralize_then_ball_map", need(SPOT), tmp_path, overrides=COARSE)
-    assert reports[0]["params"]["edge_length"] == "10%"
+    assert reports[0]["params"]["edge_length"] == "10%" and len(calls) == 1
+    assert calls[0]["edge_length_fac"] == pytest.approx(0.1) and calls[0]["vtk_ordering"]
     Vs, Ts = read_tet_mesh(tmp_path / "solid.mesh")
+    np.testing.assert_array_equal(Vs, Vf)
+    np.testing.assert_array_equal(Ts, Tf)
     U, T = read_tet_mesh(tmp_path / "spot_tetrahedralize_then_ball_map.mesh")
     np.testing.assert_array_equal(T, Ts)  # the ball has the solid's rows
     assert U.shape == Vs.shape
@@ -465,7 +477,7 @@ def test_shipped_tetrahedralize_then_ball_map(tmp_path):
     B, _ = read_surface(tmp_path / "spot_tetrahedralize_then_ball_map.obj")
     np.testing.assert_allclose(np.linalg.norm(B, axis=1), 1.0, atol=1e-9)
     metrics = reports[2]["outputs"]["metrics"]
-    assert metrics["n_tets"] == len(T) and metrics["bijective_percent"] >= 98  # fTetWild differs run to run
+    assert metrics["n_tets"] == len(T) and metrics["bijective_percent"] == 100
     assert np.load(tmp_path / reports[2]["outputs"]["stretch_factor"]["array"]).shape == (len(T),)
 
 
