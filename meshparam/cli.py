@@ -54,6 +54,7 @@ import os
 import sys
 import time
 import traceback
+import warnings
 from pathlib import Path
 
 from . import __version__
@@ -278,7 +279,20 @@ def main(argv=None) -> int:
     if args.command is None:
         parser.print_help(sys.stderr)
         return 2
-    handler = _debug_logging() if debug else None
+    handler = _debug_logging() if debug else _warning_logging(console)
+    try:
+        with warnings.catch_warnings():
+            if not debug:
+                # numpy's floating-point warnings on degenerate input (squares of 1e308 overflow) are not
+                # messages of the contract: the input is judged by the error line that follows
+                warnings.simplefilter("ignore", RuntimeWarning)
+            return _run_command(args, console, debug)
+    finally:
+        logging.getLogger("meshparam").removeHandler(handler)
+
+
+def _run_command(args, console: Console, debug: bool) -> int:
+    """Run the parsed command; errors become one line on stderr and the contract's exit code."""
     try:
         if hasattr(args, "filters_handler"):
             return args.filters_handler(args, console)
@@ -328,9 +342,26 @@ def main(argv=None) -> int:
         if debug:
             traceback.print_exc()
         return 1
-    finally:
-        if handler is not None:
-            logging.getLogger("meshparam").removeHandler(handler)
+
+
+class _WarningLogHandler(logging.Handler):
+    """Warnings logged by the library, shown as ``meshparam: warning: ...`` lines (not Python's bare lines)."""
+
+    def __init__(self, console: Console):
+        super().__init__(logging.WARNING)
+        self.console = console
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            self.console.warning(" ".join(record.getMessage().split()))
+        except Exception:  # noqa: BLE001 - logging must never break the command
+            self.handleError(record)
+
+
+def _warning_logging(console: Console) -> logging.Handler:
+    handler = _WarningLogHandler(console)
+    logging.getLogger("meshparam").addHandler(handler)
+    return handler
 
 
 def _debug_logging() -> logging.Handler:

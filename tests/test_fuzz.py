@@ -1,0 +1,63 @@
+"""Mutants of the dev meshes through ``meshparam sphere`` and ``meshparam ball`` (issue 15; tests/fuzzing.py).
+
+The default run takes 1,000 mutants (about 40 s on the 2-core machine). Most are surfaces: a ball map of
+an octopus mutant that stays valid costs about 7 s, so the default run takes the first 13 octopus mutants,
+one of which (mutant 12) maps; ``-m fuzz`` runs the larger campaign (:data:`FUZZ_COUNTS`). Every mutant must keep the contract of :func:`fuzzing.check`; an
+exit 1 is a failure unless its message is one of :data:`fuzzing.NUMERICS_EXIT_1` (the numerics' own
+category, recorded and printed).
+"""
+from __future__ import annotations
+
+import pytest
+
+from conftest import MESHES, TET_MESHES
+from fuzzing import campaign, failures, histogram
+
+FILES = {"knight_1k.off": MESHES / "knight_1k.off", "bumpy_sphere_2k.off": MESHES / "bumpy_sphere_2k.off",
+         "spot.obj": MESHES / "spot.obj", "octopus_low_tet.mesh": TET_MESHES / "octopus_low_tet.mesh"}
+#: Mutants per file in the default run (1,000 in all) and under ``-m fuzz``.
+DEFAULT_COUNTS = {"knight_1k.off": 427, "bumpy_sphere_2k.off": 400, "spot.obj": 160, "octopus_low_tet.mesh": 13}
+FUZZ_COUNTS = {"knight_1k.off": 2000, "bumpy_sphere_2k.off": 2000, "spot.obj": 1500, "octopus_low_tet.mesh": 300}
+
+
+def _campaign(name, count, tmp_path):
+    path = FILES[name]
+    if not path.exists():
+        pytest.skip(f"dev mesh {path} not available")
+    outcomes = campaign([path], [count], tmp_path / "work")
+    bad, known = failures(outcomes)
+    print(f"\n{name}: {len(outcomes)} mutants, {histogram(outcomes)}; {len(known)} exit 1 of the numerics' "
+          f"known category")
+    for o in known:
+        print("  known:", o.describe())
+    assert not bad, "\n".join(o.describe() for o in bad[:20])
+    assert len(outcomes) == count
+    return outcomes
+
+
+@pytest.mark.parametrize("name", list(DEFAULT_COUNTS))
+def test_mutants_keep_the_contract(name, tmp_path):
+    _campaign(name, DEFAULT_COUNTS[name], tmp_path)
+
+
+def test_the_default_run_has_a_thousand_mutants():
+    assert sum(DEFAULT_COUNTS.values()) >= 1000
+
+
+@pytest.mark.fuzz
+@pytest.mark.parametrize("name", list(FUZZ_COUNTS))
+def test_more_mutants_keep_the_contract(name, tmp_path):
+    _campaign(name, FUZZ_COUNTS[name], tmp_path)
+
+
+def test_mutants_are_reproducible_from_their_recipe_seed():
+    from fuzzing import Source, mutate
+
+    if not FILES["knight_1k.off"].exists():
+        pytest.skip("knight_1k.off not available")
+    source = Source.load(FILES["knight_1k.off"])
+    first = [mutate(source, i) for i in range(50)]
+    assert first == [mutate(source, i) for i in range(50)]
+    kinds = " ".join(" ".join(recipe) for _, recipe in first)
+    for word in ("delete", "duplicate", "swap", "number", "flip", "truncate"):
+        assert word in kinds
