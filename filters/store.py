@@ -173,11 +173,32 @@ def load_mesh(ms, path) -> int:
                                info={"file": str(path)})
     if not path.is_file():
         raise MeshReadError(path.name, f"no such file: {str(path)!r}")
+    _check_with_our_reader(path)
     try:
         ms.load_new_mesh(str(path))
     except pymeshlab.PyMeshLabException as exc:
         raise MeshReadError(path.name, f"pymeshlab cannot load {str(path)!r}: {str(exc).strip()}") from None
     return ms.current_mesh_id()
+
+
+def _check_with_our_reader(path: Path) -> None:
+    """Refuse, before pymeshlab loads it, a file of our formats that our reader finds broken.
+
+    pymeshlab drops what it cannot read without a word (a PLY declaring 10^12 faces loads as 4 vertices
+    and no faces, an OBJ index beyond int64 loads) or aborts (std::bad_alloc on a negative OFF count), so
+    the counts, the indices and the format are checked by :func:`meshparam.io.read_surface` first.
+    Polygons and empty files are left to pymeshlab (it triangulates; the filter's preconditions judge).
+    """
+    from meshparam.errors import MeshValidationError
+    from meshparam.io import SURFACE_FORMATS, read_surface
+
+    if path.suffix.lower() not in SURFACE_FORMATS:
+        return
+    try:
+        read_surface(path)
+    except MeshValidationError as exc:
+        if exc.defect not in ("non_triangle_faces", "empty"):
+            raise
 
 
 def save_current_mesh(ms, path, *, tet_path=None) -> dict:

@@ -146,3 +146,20 @@ def test_sniff_format_knows_the_signatures(tmp_path):
     for suffix in (".obj", ".off", ".ply", ".stl"):
         write_surface(tmp_path / f"r{suffix}", V, F)
         assert read_surface(tmp_path / f"r{suffix}")[1].shape == (4, 3)
+
+
+@pytest.mark.parametrize("name, content, message", [
+    ("big.ply", PLY_ASCII.replace("element face 4", f"element face {TERA}"), f"declares {TERA} face elements"),
+    ("neg.off", OFF_TEXT.replace("4 4 0", "-1 4 0"), "counts cannot be negative"),
+    ("huge.obj", OBJ_TEXT.replace("f 2 3 4", "f 2 3 " + "1" + "0" * 29), "index_out_of_range"),
+])
+def test_the_filter_layer_refuses_them_before_pymeshlab_loads(tmp_path, capsys, name, content, message):
+    pytest.importorskip("pymeshlab")
+    path = tmp_path / name
+    path.write_text(content)
+    # pymeshlab alone loaded these as 4 vertices and no faces, loaded the OBJ, or aborted (std::bad_alloc)
+    assert main(["apply", "generate_spherical_conformal_parametrization", str(path), str(tmp_path / "o.ply"),
+                 "-q"]) == 3
+    err = capsys.readouterr().err
+    assert message in err and name in err
+    assert not (tmp_path / "o.ply").exists()
