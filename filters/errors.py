@@ -7,7 +7,7 @@ rejected (3).
 """
 from __future__ import annotations
 
-from meshparam.errors import MeshParamError, MeshValidationError
+from meshparam.errors import MeshParamError, MeshValidationError, ParameterError
 
 __all__ = ["FilterError", "FilterNameConflictError", "FilterParameterError", "FilterPreconditionError", "NativeFilterError",
            "PipelineError", "UnknownFilterError", "UnrepairableMeshError"]
@@ -37,8 +37,11 @@ class UnknownFilterError(FilterError):
         super().__init__(message)
 
 
-class FilterParameterError(FilterError):
+class FilterParameterError(FilterError, ParameterError):
     """A parameter that the filter does not have, or a value of the wrong type or out of range.
+
+    Also a :class:`meshparam.errors.ParameterError`, as the API's and the command line's violations are
+    (``option`` is the parameter, ``expected`` the detail).
 
     Attributes
     ----------
@@ -52,7 +55,8 @@ class FilterParameterError(FilterError):
         self.filter = filter
         self.parameter = parameter
         self.detail = detail
-        super().__init__(f"{filter}: parameter {parameter!r}: {detail}")
+        self.option, self.value, self.expected = parameter, None, detail
+        MeshParamError.__init__(self, f"{filter}: parameter {parameter!r}: {detail}")
 
 
 class FilterNameConflictError(FilterError):

@@ -135,3 +135,13 @@ def test_tetrahedralize_options_bounded(tmp_path, capsys, argv, match):
     assert main(["tetrahedralize", str(src), str(tmp_path / "o.mesh"), "-q"] + argv) == 2
     assert re.search(match, capsys.readouterr().err)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["t.off"]
+
+
+def test_a_filter_parameter_violation_is_a_parameter_error():
+    from meshparam.filters.errors import FilterParameterError
+    from meshparam.filters.registry import get_filter
+
+    spec = get_filter("generate_splitting_by_equal_volume")
+    with pytest.raises(ParameterError, match=r"'parts': 2000 is out of range \[1, 1000\]") as info:
+        spec.bind({"parts": 2000})
+    assert isinstance(info.value, FilterParameterError) and info.value.exit_code == 2
