@@ -62,7 +62,9 @@ def atomic_path(target):
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, target)
-    except BaseException:
+    except BaseException as exc:
+        if isinstance(exc, OSError) and exc.filename is not None and str(exc.filename) == str(tmp):
+            exc.filename = str(target)  # name the file asked for, not its temporary name
         _discard(tmp)
         raise
 

@@ -109,3 +109,15 @@ def test_stl_output_reports_its_float32_radius_error(tmp_path, capsys, surface):
     data = json.loads(report.read_text())
     assert data["output_radius_error_max"] < 1e-15 and data["output_precision"] == "float64"
     assert "warning" not in capsys.readouterr().err
+
+
+def test_an_atomic_write_failure_names_the_target(tmp_path, monkeypatch):
+    from meshparam.atomic import write_atomic
+
+    def fail(fh):
+        raise OSError(errno.ENOSPC, "No space left on device", fh.name)
+
+    with pytest.raises(OSError) as info:
+        write_atomic(tmp_path / "o.off", fail)
+    assert info.value.filename == str(tmp_path / "o.off")
+    assert list(tmp_path.iterdir()) == []
