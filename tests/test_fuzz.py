@@ -26,8 +26,10 @@ def _campaign(name, count, tmp_path):
         pytest.skip(f"dev mesh {path} not available")
     outcomes = campaign([path], [count], tmp_path / "work")
     bad, known = failures(outcomes)
-    print(f"\n{name}: {len(outcomes)} mutants, {histogram(outcomes)}; {len(known)} exit 1 of the numerics' "
-          f"known category")
+    slowest = max(outcomes, key=lambda o: o.seconds)
+    print(f"\n{name}: {len(outcomes)} mutants in {sum(o.seconds for o in outcomes):.1f} s, {histogram(outcomes)}; "
+          f"{len(known)} exit 1 of the numerics' known category; slowest {slowest.seconds:.1f} s "
+          f"(mutant {slowest.index}, exit {slowest.code})")
     for o in known:
         print("  known:", o.describe())
     assert not bad, "\n".join(o.describe() for o in bad[:20])
