@@ -403,6 +403,11 @@ def _ply_header(data: bytes, name: str):
             raise MeshReadError(name, f"cannot parse PLY header line {line!r}") from None
     if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
         raise MeshReadError(name, f"unknown PLY format {fmt!r}")
+    for elem, _, props in elements:
+        names = [p[0] for p in props]
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise MeshReadError(name, f"PLY element {elem!r} declares property {twice[0]!r} more than once")
     return fmt, elements, end.end()
 
 

@@ -15,6 +15,8 @@ so an output is never half-written.
 """
 from __future__ import annotations
 
+import contextlib
+import io
 import logging
 import os
 import re
@@ -101,9 +103,12 @@ def read_tet_mesh(path) -> tuple[np.ndarray, np.ndarray]:
         raise MeshReadError(name, f"cannot read {str(path)!r}: {exc.strerror or exc}") from None
     _refuse_other_format(data, ext, name)
     _check_declared_counts(data, ext, name)
+    said = io.StringIO()
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # meshio warns about skipped MEDIT keywords
+        # meshio warns about skipped MEDIT keywords, and prints its own "Warning: ..." lines (rich, on
+        # stderr: cells it cannot handle, unclosed sections): kept off the terminal, logged at debug level
+        with warnings.catch_warnings(), contextlib.redirect_stderr(said), contextlib.redirect_stdout(said):
+            warnings.simplefilter("ignore")
             # the format module's reader: meshio.read() prints and calls sys.exit(1) on a ReadError
             mesh = getattr(meshio, _READ_FORMAT[ext]).read(str(path))
     except Exception as exc:  # meshio raises ReadError, ValueError, IndexError, ... on bad input
@@ -111,6 +116,8 @@ def read_tet_mesh(path) -> tuple[np.ndarray, np.ndarray]:
         reason = f"{type(exc).__name__}: {text}" if text else f"meshio {type(exc).__name__}"
         raise MeshReadError(name, f"cannot parse {str(path)!r} as {_READ_FORMAT[ext]}: {reason}") from None
 
+    if said.getvalue().strip():
+        log.debug("%s: meshio said: %s", name, " ".join(said.getvalue().split()))
     points = np.asarray(mesh.points)
     if points.ndim != 2 or points.shape[0] == 0:
         raise MeshValidationError(name, "empty", f"the file has no points (points shape {points.shape})")

@@ -20,8 +20,33 @@ DEFAULT_COUNTS = {"knight_1k.off": 427, "bumpy_sphere_2k.off": 400, "spot.obj": 
 FUZZ_COUNTS = {"knight_1k.off": 2000, "bumpy_sphere_2k.off": 2000, "spot.obj": 1500, "octopus_low_tet.mesh": 300}
 
 
+#: Binary renditions of the dev meshes (written by meshparam from the text files), for the binary readers:
+#: byte flips and truncations land in PLY records, STL facets, Gmsh/VTU/VTK arrays. Under ``-m fuzz`` only.
+BINARY = {"knight_1k_binary.ply": "knight_1k.off", "knight_1k_binary.stl": "knight_1k.off",
+          "octopus_low_tet_binary.msh": "octopus_low_tet.mesh", "octopus_low_tet_binary.vtu": "octopus_low_tet.mesh",
+          "octopus_low_tet_binary.vtk": "octopus_low_tet.mesh"}
+BINARY_COUNTS = {"knight_1k_binary.ply": 1500, "knight_1k_binary.stl": 1000, "octopus_low_tet_binary.msh": 60,
+                 "octopus_low_tet_binary.vtu": 60, "octopus_low_tet_binary.vtk": 60}
+
+
+def _binary_file(name, tmp_path):
+    source = FILES[BINARY[name]]
+    if not source.exists():
+        pytest.skip(f"dev mesh {source} not available")
+    path = tmp_path / name
+    if path.suffix in (".ply", ".stl"):
+        from meshparam.io import read_surface, write_surface
+
+        write_surface(path, *read_surface(source))
+    else:
+        from meshparam.tetio import read_tet_mesh, write_tet_mesh
+
+        write_tet_mesh(path, *read_tet_mesh(source))
+    return path
+
+
 def _campaign(name, count, tmp_path):
-    path = FILES[name]
+    path = FILES[name] if name in FILES else _binary_file(name, tmp_path)
     if not path.exists():
         pytest.skip(f"dev mesh {path} not available")
     outcomes = campaign([path], [count], tmp_path / "work")
@@ -63,3 +88,9 @@ def test_mutants_are_reproducible_from_their_recipe_seed():
     kinds = " ".join(" ".join(recipe) for _, recipe in first)
     for word in ("delete", "duplicate", "swap", "number", "flip", "truncate"):
         assert word in kinds
+
+
+@pytest.mark.fuzz
+@pytest.mark.parametrize("name", list(BINARY_COUNTS))
+def test_binary_mutants_keep_the_contract(name, tmp_path):
+    _campaign(name, BINARY_COUNTS[name], tmp_path)

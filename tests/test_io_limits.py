@@ -163,3 +163,31 @@ def test_the_filter_layer_refuses_them_before_pymeshlab_loads(tmp_path, capsys, 
     err = capsys.readouterr().err
     assert message in err and name in err
     assert not (tmp_path / "o.ply").exists()
+
+
+@pytest.mark.parametrize("binary", [False, True])
+def test_a_ply_property_declared_twice_is_refused(tmp_path, binary):
+    # found by the fuzzer on a binary PLY: numpy's "field 'y' occurs more than once", exit 1
+    path = tmp_path / "t.ply"
+    if binary:
+        write_surface(path, V, F)
+        data = path.read_bytes().replace(b"property double y\n", b"property double y\nproperty double y\n", 1)
+    else:
+        data = PLY_ASCII.replace("property float y\n", "property float y\nproperty float y\n", 1).encode()
+    path.write_bytes(data)
+    with pytest.raises(MeshReadError, match="PLY element 'vertex' declares property 'y' more than once"):
+        read_surface(path)
+
+
+def test_meshio_prints_nothing_on_the_terminal(tmp_path, capfd):
+    # found by the fuzzer: meshio's own "Warning: File contains cells that meshio cannot handle" lines
+    Vt, T = cube_grid(1)
+    meshio.vtk.write(tmp_path / "c.vtk", meshio.Mesh(Vt, [("tetra", T)]), binary=False)
+    capfd.readouterr()  # meshio's note that ASCII VTK is for debugging
+    path = tmp_path / "c.vtk"
+    head, _, tail = path.read_text().partition("CELL_TYPES")
+    path.write_text(head + "CELL_TYPES" + tail.replace("\n10\n", "\n2058\n", 1))
+    V2, T2 = read_tet_mesh(path)
+    assert len(T2) == len(T) - 1  # the unknown cell is skipped
+    out, err = capfd.readouterr()
+    assert out == "" and err == ""
