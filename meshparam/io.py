@@ -169,10 +169,10 @@ def sniff_format(data: bytes) -> tuple[str, str] | None:
 
 def _refuse_other_format(data: bytes, ext: str, name: str) -> None:
     """A MeshReadError when the content announces another format than the extension does."""
+    if ext == ".stl" and len(data) >= 84 and len(data) == 84 + 50 * struct.unpack_from("<I", data, 80)[0]:
+        return  # a binary STL: its 80-byte header is free text, whatever it starts with
     found = sniff_format(data)
-    if found is None or found[1] == ext or (ext == ".stl" and found[0] == "STL"):
-        return
-    if ext == ".stl" and found[0] != "STL" and data.lstrip()[:5].lower() == b"solid":
+    if found is None or found[1] == ext:
         return
     start = data[:12].split(b"\n")[0].decode("ascii", "replace").strip()
     raise MeshReadError(name, f"not {_a(_EXT_NAMES.get(ext, ext))} file: it starts with {start!r}, as "

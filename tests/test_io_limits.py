@@ -191,3 +191,11 @@ def test_meshio_prints_nothing_on_the_terminal(tmp_path, capfd):
     assert len(T2) == len(T) - 1  # the unknown cell is skipped
     out, err = capfd.readouterr()
     assert out == "" and err == ""
+
+
+def test_a_binary_stl_header_may_say_anything(tmp_path):
+    path = tmp_path / "b.stl"
+    write_surface(path, V, F)
+    data = path.read_bytes()
+    path.write_bytes(b"ply made this".ljust(80, b" ") + data[80:])
+    assert read_surface(path)[1].shape == (4, 3)
