@@ -10,7 +10,8 @@ Each mutant goes through the in-process entry point :func:`meshparam.cli.main` (
 with the input's rows on the unit sphere (ball: boundary on the sphere, interior inside) without folded
 faces or inverted tets; otherwise no output, no temporary file, and one error line naming the file.
 
-Run as a script for a larger campaign: ``python tests/fuzzing.py --mutants 3000``.
+Run as a script for a larger campaign: ``python tests/fuzzing.py --mutants 3000``; rebuild one mutant with
+``python tests/fuzzing.py ../shared/meshes/knight_1k.off --write 86 /tmp/knight_86.off``.
 """
 from __future__ import annotations
 
@@ -129,8 +130,9 @@ class Outcome:
                 f"{self.error.strip()} {'; '.join(self.problems)}")
 
 
-def run_mutant(source: Source, index: int, folder: Path, *, seed: int = SEED) -> Outcome:
-    """Write mutant ``index`` into ``folder``, run ``meshparam sphere`` or ``ball`` on it, check the result."""
+def run_mutant(source: Source, index: int, folder: Path, *, seed: int = SEED, options=()) -> Outcome:
+    """Write mutant ``index`` into ``folder``, run ``meshparam sphere`` or ``ball`` (with ``options``) on it,
+    check the result."""
     from meshparam.cli import main
 
     data, recipe = mutate(source, index, seed=seed)
@@ -142,7 +144,7 @@ def run_mutant(source: Source, index: int, folder: Path, *, seed: int = SEED) ->
     outdir.mkdir()
     surface = source.path.suffix.lower() in (".obj", ".off", ".ply", ".stl")
     out = outdir / ("sphere.ply" if surface else "ball.mesh")
-    argv = ["sphere" if surface else "ball", str(src), str(out), "-q"]
+    argv = ["sphere" if surface else "ball", str(src), str(out), "-q", *options]
     err = io.StringIO()
     t = time.perf_counter()
     with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
@@ -227,13 +229,13 @@ def _check_ball(src: Path, out: Path) -> list[str]:
     return problems
 
 
-def campaign(paths, counts, folder: Path, *, seed: int = SEED) -> list[Outcome]:
+def campaign(paths, counts, folder: Path, *, seed: int = SEED, options=()) -> list[Outcome]:
     """Run ``counts[k]`` mutants of ``paths[k]`` each (in ``folder``, emptied as it goes)."""
     folder.mkdir(parents=True, exist_ok=True)
     outcomes = []
     for path, count in zip(paths, counts):
         source = Source.load(path)
-        outcomes += [run_mutant(source, i, folder, seed=seed) for i in range(count)]
+        outcomes += [run_mutant(source, i, folder, seed=seed, options=options) for i in range(count)]
     return outcomes
 
 
@@ -258,7 +260,14 @@ if __name__ == "__main__":  # pragma: no cover - the larger campaign by hand
     parser.add_argument("files", nargs="*", type=Path)
     parser.add_argument("--mutants", type=int, default=1000, help="mutants per file")
     parser.add_argument("--seed", type=int, default=SEED)
+    parser.add_argument("--write", nargs=2, metavar=("INDEX", "OUT"),
+                        help="write mutant INDEX of the (one) file given to OUT and print its recipe")
     args = parser.parse_args()
+    if args.write:
+        data, recipe = mutate(Source.load(args.files[0]), int(args.write[0]), seed=args.seed)
+        Path(args.write[1]).write_bytes(data)
+        print("; ".join(recipe))
+        raise SystemExit(0)
     shared = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
     files = args.files or [shared / "knight_1k.off", shared / "bumpy_sphere_2k.off", shared / "spot.obj",
                            shared / "tet" / "octopus_low_tet.mesh"]
