@@ -273,16 +273,26 @@ _MEDIT_NUMBERS = {"Vertices": 4, "Tetrahedra": 5, "Triangles": 4, "Edges": 3, "Q
                   "Prisms": 7, "Pyramids": 6}
 _MEDIT_COUNT = re.compile(rb"^[ \t]*([A-Za-z]+)[ \t]*(?:\r?\n[ \t]*|[ \t]+)([+-]?\d+)[ \t]*\r?$", re.MULTILINE)
 _GMSH_COUNT = re.compile(rb"^\$(Nodes|Elements)[ \t]*\r?\n[ \t]*([+-]?\d+)(?:[ \t]+([+-]?\d+))?", re.MULTILINE)
-_VTK_COUNT = re.compile(rb"^[ \t]*(POINTS|CELLS|CELL_TYPES|POLYGONS|LINES|VERTICES)[ \t]+([+-]?\d+)(?:[ \t]+([+-]?\d+))?",
-                        re.MULTILINE | re.IGNORECASE)
+_VTK_COUNT = re.compile(rb"^[ \t]*(POINTS|CELLS|CELL_TYPES|POLYGONS|LINES|VERTICES|POINT_DATA|CELL_DATA)[ \t]+"
+                        rb"([+-]?\d+)(?:[ \t]+([+-]?\d+))?", re.MULTILINE | re.IGNORECASE)
+#: A FIELD array's header line: name, components, tuples, type.
+_VTK_FIELD_ARRAY = re.compile(rb"^[ \t]*\S+[ \t]+([+-]?\d+)[ \t]+([+-]?\d+)[ \t]+(?:bit|unsigned_char|char|"
+                              rb"unsigned_short|short|unsigned_int|int|unsigned_long|long|float|double|vtktypeint64|"
+                              rb"vtktypeuint64)[ \t]*\r?$", re.MULTILINE | re.IGNORECASE)
 
 
 def _declared_counts(data: bytes, ext: str):
     """``(keyword, count, bytes per item at least)`` of the counts a file's headers declare."""
     if ext == ".mesh":
+        dimension = 3
         for m in _MEDIT_COUNT.finditer(data):
             key = m.group(1).decode("ascii")
-            if key not in ("MeshVersionFormatted", "Dimension"):
+            if key == "Dimension":  # numbers per vertex: dimension + 1
+                dimension = int(m.group(2))
+                yield key, dimension, None
+            elif key == "Vertices":
+                yield key, int(m.group(2)), 2 * (max(dimension, 0) + 1)
+            elif key != "MeshVersionFormatted":
                 yield key, int(m.group(2)), 2 * _MEDIT_NUMBERS.get(key, 1)
     elif ext == ".msh":  # 2.2: "$Nodes\n count"; 4.1: "$Nodes\n blocks count min max"
         for m in _GMSH_COUNT.finditer(data):
@@ -296,11 +306,17 @@ def _declared_counts(data: bytes, ext: str):
             for value in (m.group(2), m.group(3)):
                 if value is not None:
                     yield key, int(value), 6 if key == "POINTS" else 1
+        for m in _VTK_FIELD_ARRAY.finditer(data):
+            components, tuples = int(m.group(1)), int(m.group(2))
+            yield "a FIELD array", components * tuples if min(components, tuples) >= 0 else -1, 1
 
 
 def _check_declared_counts(data: bytes, ext: str, name: str) -> None:
     """Refuse a count that is negative or more than the file's size can hold (MeshReadError, exit 3)."""
     for key, count, least in _declared_counts(data, ext):
-        if count < 0 or count * least > len(data):
+        if least is None:  # MEDIT's Dimension
+            if not 2 <= count <= 3:
+                raise MeshReadError(name, f"the file declares Dimension {count}; expected 2 or 3")
+        elif count < 0 or count * least > len(data):
             raise MeshReadError(name, f"the file declares {count} items in {key}, more than its {len(data)} bytes "
                                       f"can hold (at least {least} bytes per item)")

@@ -95,6 +95,7 @@ def _tet_files(tmp_path):
     ("c.mesh", r"Vertices\n27", f"Vertices\n{TERA}"),
     ("c.mesh", r"Tetrahedra\n48", "Tetrahedra\n1000000000"),
     ("c.mesh", r"Vertices\n27", "Vertices\n-27"),
+    ("c.mesh", r"Dimension 3", "Dimension 1000000000"),
     ("c.msh", r"\$Nodes\n27", f"$Nodes\n{TERA}"),
     ("a.msh", r"\$Nodes\n27", "$Nodes\n100000000"),
     ("a.msh", r"\$Elements\n\d+", f"$Elements\n{TERA}"),
@@ -107,7 +108,8 @@ def test_tet_formats_refuse_counts_beyond_the_file(tmp_path, name, pattern, repl
     data, n = re.subn(pattern.encode(), replacement.encode(), path.read_bytes(), count=1)
     assert n == 1
     path.write_bytes(data)
-    with pytest.raises(MeshReadError, match=r"declares -?\d+ items in .*, more than its \d+ bytes can hold"):
+    with pytest.raises(MeshReadError, match=r"declares (-?\d+ items in .*, more than its \d+ bytes can hold|"
+                                            r"Dimension 1000000000; expected 2 or 3)"):
         read_tet_mesh(path)
 
 
@@ -199,3 +201,17 @@ def test_a_binary_stl_header_may_say_anything(tmp_path):
     data = path.read_bytes()
     path.write_bytes(b"ply made this".ljust(80, b" ") + data[80:])
     assert read_surface(path)[1].shape == (4, 3)
+
+
+@pytest.mark.filterwarnings("ignore")
+@pytest.mark.parametrize("tail, what", [
+    ("CELL_DATA 48\nFIELD FieldData 1\narr 1 1000000000000 double\n" + "0 " * 48 + "\n", "a FIELD array"),
+    ("POINT_DATA 1000000000000\nSCALARS s double 1\nLOOKUP_TABLE default\n" + "0 " * 27 + "\n", "POINT_DATA"),
+])
+def test_vtk_data_sections_refuse_counts_beyond_the_file(tmp_path, tail, what):
+    # meshio allocated 7.28 TiB for these
+    _tet_files(tmp_path)
+    path = tmp_path / "a.vtk"
+    path.write_text(path.read_text() + tail)
+    with pytest.raises(MeshReadError, match=f"declares {TERA} items in {what}"):
+        read_tet_mesh(path)
