@@ -20,6 +20,7 @@ import io
 import logging
 import os
 import re
+import struct
 import warnings
 from pathlib import Path
 
@@ -300,6 +301,10 @@ def _declared_counts(data: bytes, ext: str):
             for value in (m.group(2), m.group(3)):
                 if value is not None:
                     yield f"${key}", int(value), 8 if key == "Nodes" else 6
+        yield from _gmsh_data_counts(data)
+        version = re.search(rb"\$MeshFormat[ \t]*\r?\n[ \t]*4\.\d+[ \t]+(\d)[ \t]+(\d+)", data)
+        if version is not None:
+            yield from _gmsh41_block_counts(data, binary=version.group(1) == b"1", size_t=int(version.group(2)))
     elif ext == ".vtk":
         for m in _VTK_COUNT.finditer(data):
             key = m.group(1).decode("ascii").upper()
@@ -309,6 +314,101 @@ def _declared_counts(data: bytes, ext: str):
         for m in _VTK_FIELD_ARRAY.finditer(data):
             components, tuples = int(m.group(1)), int(m.group(2))
             yield "a FIELD array", components * tuples if min(components, tuples) >= 0 else -1, 1
+
+
+_GMSH_DATA = re.compile(rb"^\$(NodeData|ElementData|ElementNodeData)[ \t]*\r?\n", re.MULTILINE)
+
+
+def _gmsh_data_counts(data: bytes):
+    """Components x entities of Gmsh's $NodeData-like sections (their integer tags are text in every mode)."""
+    for m in _GMSH_DATA.finditer(data):
+        lines = data[m.end():m.end() + 4096].splitlines()
+        try:
+            k = int(lines[0])
+            k += 1 + int(lines[k + 1]) + 1  # skip the string tags, then the real tags
+            ints = [int(lines[k + 1 + j]) for j in range(int(lines[k]))]
+        except (ValueError, IndexError):
+            continue  # meshio's own parse error will say what is wrong
+        if len(ints) >= 3:
+            yield f"${m.group(1).decode()}", ints[1] * ints[2] if min(ints[1], ints[2]) >= 0 else -1, 1
+
+
+def _gmsh41_block_counts(data: bytes, *, binary: bool, size_t: int):
+    """The per-block counts inside Gmsh 4.1 $Nodes and $Elements (what meshio allocates for), walked
+    block by block; a layout the walk does not follow is left to meshio's parse."""
+    from meshio._common import num_nodes_per_cell
+    from meshio.gmsh.common import _gmsh_to_meshio_type
+
+    size_code = {4: "i", 8: "q"}.get(size_t)
+    if binary and size_code is None:
+        return
+    for key in ("Nodes", "Elements"):
+        start = data.find(f"${key}\n".encode())
+        if start < 0:
+            continue
+        start += len(key) + 2
+        fields = _BinaryFields(data, start, size_code) if binary else _TextFields(data, start, key)
+        try:
+            blocks = fields.sizes(4)[0]
+            for _ in range(min(blocks, len(data))):
+                dim, _, kind = fields.ints(3)
+                (n,) = fields.sizes(1)
+                if n < 0 or 4 * n > len(data):
+                    yield f"a ${key} block", n, 4
+                    return
+                if key == "Nodes":  # tags, then 3 coordinates (and dim parametric ones) per node
+                    fields.skip_sizes(n)
+                    fields.skip_doubles(n * (3 + (dim if kind else 0)))
+                else:  # per element: its tag and its nodes
+                    fields.skip_sizes(n * (1 + num_nodes_per_cell[_gmsh_to_meshio_type[kind]]))
+        except (struct.error, ValueError, KeyError, IndexError, OverflowError):
+            continue
+
+
+class _TextFields:
+    """Whitespace-separated numbers of an ascii Gmsh section, read in order."""
+
+    def __init__(self, data: bytes, start: int, key: str):
+        end = data.find(f"$End{key}".encode(), start)
+        self.tokens = data[start:end if end >= 0 else len(data)].split()
+        self.pos = 0
+
+    def ints(self, k: int) -> tuple:
+        if self.pos + k > len(self.tokens):
+            raise IndexError
+        self.pos += k
+        return tuple(int(t) for t in self.tokens[self.pos - k:self.pos])
+
+    sizes = ints
+
+    def skip_sizes(self, k: int) -> None:
+        self.pos += k
+
+    skip_doubles = skip_sizes
+
+
+class _BinaryFields:
+    """Little-endian int32, size_t and double fields of a binary Gmsh section, read in order."""
+
+    def __init__(self, data: bytes, start: int, size_code: str):
+        self.data, self.pos, self.size_code = data, start, size_code
+
+    def _read(self, code: str, k: int) -> tuple:
+        values = struct.unpack_from(f"<{k}{code}", self.data, self.pos)
+        self.pos += struct.calcsize(f"<{k}{code}")
+        return values
+
+    def ints(self, k: int) -> tuple:
+        return self._read("i", k)
+
+    def sizes(self, k: int) -> tuple:
+        return self._read(self.size_code, k)
+
+    def skip_sizes(self, k: int) -> None:
+        self.pos += k * struct.calcsize(f"<{self.size_code}")
+
+    def skip_doubles(self, k: int) -> None:
+        self.pos += 8 * k
 
 
 def _check_declared_counts(data: bytes, ext: str, name: str) -> None:

@@ -215,3 +215,39 @@ def test_vtk_data_sections_refuse_counts_beyond_the_file(tmp_path, tail, what):
     path.write_text(path.read_text() + tail)
     with pytest.raises(MeshReadError, match=f"declares {TERA} items in {what}"):
         read_tet_mesh(path)
+
+
+@pytest.mark.filterwarnings("ignore")
+@pytest.mark.parametrize("binary", [False, True])
+@pytest.mark.parametrize("section", ["$Nodes", "$Elements"])
+def test_gmsh41_block_counts_beyond_the_file_are_refused(tmp_path, capfd, binary, section):
+    import struct
+
+    Vt, T = cube_grid(2)
+    path = tmp_path / "g.msh"
+    meshio.gmsh.write(path, meshio.Mesh(Vt, [("tetra", T)]), fmt_version="4.1", binary=binary)
+    capfd.readouterr()
+    data = path.read_bytes()
+    assert read_tet_mesh(path)[1].shape == T.shape  # the walk accepts what meshio writes
+    at = data.index(f"{section}\n".encode()) + len(section) + 1
+    n = len(Vt) if section == "$Nodes" else len(T)
+    if binary:  # 4 size_t, then the first block: 3 int32 and its count (size_t)
+        at += 32 + 12
+        assert struct.unpack_from("<q", data, at)[0] == n
+        data = data[:at] + struct.pack("<q", 10**12) + data[at + 8:]
+    else:
+        head, block, rest = data[:at], data[at:].split(b"\n", 2)[:2], data[at:].split(b"\n", 2)[2]
+        fields = block[1].split()
+        assert int(fields[3]) == n
+        data = head + block[0] + b"\n" + b" ".join(fields[:3] + [TERA.encode()]) + b"\n" + rest
+    path.write_bytes(data)
+    with pytest.raises(MeshReadError, match=rf"declares {TERA} items in a \{section} block"):
+        read_tet_mesh(path)
+
+
+def test_gmsh_node_data_beyond_the_file_is_refused(tmp_path):
+    _tet_files(tmp_path)
+    path = tmp_path / "a.msh"
+    path.write_text(path.read_text() + f'$NodeData\n1\n"x"\n1\n0.0\n3\n0\n1\n{TERA}\n1 0\n$EndNodeData\n')
+    with pytest.raises(MeshReadError, match=rf"declares {TERA} items in \$NodeData"):
+        read_tet_mesh(path)
