@@ -54,6 +54,7 @@ import os
 import sys
 import time
 import traceback
+import warnings
 from pathlib import Path
 
 from . import __version__
@@ -105,8 +106,8 @@ class Console:
         print(f"{PROG}: warning: {message}", file=sys.stderr, flush=True)
 
     def error(self, message: str) -> None:
-        """``meshparam: error: <message>`` on stderr."""
-        print(f"{PROG}: error: {message}", file=sys.stderr, flush=True)
+        """``meshparam: error: <message>`` on stderr, on one line."""
+        print(f"{PROG}: error: {' '.join(str(message).split())}", file=sys.stderr, flush=True)
 
     def result(self, text: str) -> None:
         """Machine-readable output on stdout."""
@@ -279,7 +280,20 @@ def main(argv=None) -> int:
     if args.command is None:
         parser.print_help(sys.stderr)
         return 2
-    handler = _debug_logging() if debug else None
+    handler = _debug_logging() if debug else _warning_logging(console)
+    try:
+        with warnings.catch_warnings():
+            if not debug:
+                # numpy's floating-point warnings on degenerate input (squares of 1e308 overflow) are not
+                # messages of the contract: the input is judged by the error line that follows
+                warnings.simplefilter("ignore", RuntimeWarning)
+            return _run_command(args, console, debug)
+    finally:
+        logging.getLogger("meshparam").removeHandler(handler)
+
+
+def _run_command(args, console: Console, debug: bool) -> int:
+    """Run the parsed command; errors become one line on stderr and the contract's exit code."""
     try:
         if hasattr(args, "filters_handler"):
             return args.filters_handler(args, console)
@@ -329,9 +343,26 @@ def main(argv=None) -> int:
         if debug:
             traceback.print_exc()
         return 1
-    finally:
-        if handler is not None:
-            logging.getLogger("meshparam").removeHandler(handler)
+
+
+class _WarningLogHandler(logging.Handler):
+    """Warnings logged by the library, shown as ``meshparam: warning: ...`` lines (not Python's bare lines)."""
+
+    def __init__(self, console: Console):
+        super().__init__(logging.WARNING)
+        self.console = console
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            self.console.warning(" ".join(record.getMessage().split()))
+        except Exception:  # noqa: BLE001 - logging must never break the command
+            self.handleError(record)
+
+
+def _warning_logging(console: Console) -> logging.Handler:
+    handler = _WarningLogHandler(console)
+    logging.getLogger("meshparam").addHandler(handler)
+    return handler
 
 
 def _debug_logging() -> logging.Handler:
@@ -431,6 +462,16 @@ def _check_folder(path: Path, flag: str) -> None:
         raise UsageError(f"{flag} {str(path)!r}: folder {str(folder)!r} does not exist")
     if path.is_dir():
         raise UsageError(f"{flag} {str(path)!r} is a folder, expected a file name")
+    _check_writable(path, flag, folder)
+
+
+def _check_writable(path: Path, flag: str, folder: Path | None = None) -> None:
+    """Usage error (exit 2, before any work) when no file can be created in ``folder`` (default ``path``)."""
+    from .atomic import writable_folder_error
+
+    why = writable_folder_error(path if folder is None else folder)
+    if why is not None:
+        raise UsageError(f"{flag} {str(path)!r} cannot be written: {why}")
 
 
 def _same_file(a: Path, b: Path) -> bool:

@@ -16,6 +16,7 @@ from . import cli as _cli
 from . import cli_solid as _solid
 from .atomic import StagedOutputs
 from .io import SURFACE_FORMATS, write_surface
+from .params import MAX_PARTS, check_options
 from .tetio import TET_FORMATS, read_tet_mesh, write_tet_mesh
 
 __all__ = ["add_subcommands"]
@@ -37,7 +38,8 @@ def add_subcommands(sub, *, parents) -> None:
                     "first (then OUTDIR/solid<tet ext> holds the solid).")
     part.add_argument("input", metavar="IN", help=f"tet mesh ({tet_formats}) or closed surface ({formats})")
     part.add_argument("output", metavar="OUTDIR", help="output folder (created if missing)")
-    part.add_argument("--parts", type=int, default=8, metavar="N", help="number of parts (default 8; octants: 8)")
+    part.add_argument("--parts", type=int, default=8, metavar="N",
+                      help=f"number of parts, at most {MAX_PARTS} and at most the tets (default 8; octants: 8)")
     part.add_argument("--scheme", choices=SCHEMES, default="octants",
                       help="octants: the planes x, y, z = 0 of the ball (default); slabs: N - 1 parallel planes "
                            "across --axis; sectors: N half-planes around --axis")
@@ -141,19 +143,17 @@ def _ball(args, V, T, info, name, seconds, console):
 def run_partition(args, console) -> int:
     """``meshparam partition IN OUTDIR``."""
     from .apps.partition import equal_volume_partition
-    from .errors import ParameterError
 
     t_start = time.perf_counter()
     src = Path(args.input)
     folder = Path(args.output)
     if folder.exists() and not folder.is_dir():
         raise _cli.UsageError(f"OUTDIR {str(folder)!r} exists and is not a folder")
-    if args.scheme == "octants" and args.parts != 8:
-        raise ParameterError("--parts", args.parts, "8 for --scheme octants (use slabs or sectors for other counts)")
-    if args.parts < 1:
-        raise ParameterError("--parts", args.parts, "an integer >= 1")
+    _cli._check_writable(folder, "OUTDIR")
+    check_options("equal_volume_partition", {"parts": args.parts, "scheme": args.scheme}, flags=True)
     picture = args.picture and _matplotlib(console)
     V, T, info, name, seconds, tet_report = _load_solid(args, src, console)
+    check_options("equal_volume_partition", {"parts": args.parts, "T": info.T}, flags=True)  # before the map
     U, result = _ball(args, V, T, info, name, seconds, console)
 
     console.progress(f"cutting into {args.parts} parts ({args.scheme}, {'balanced' if args.balance else 'plain'})")
@@ -168,13 +168,13 @@ def run_partition(args, console) -> int:
     with StagedOutputs() as staged:
         t = time.perf_counter()
         if tet_report is not None:
-            write_tet_mesh(staged.path_for(folder / f"solid{text}"), V, info.T)
-        write_tet_mesh(staged.path_for(folder / f"ball{text}"), U, T)  # IN's tet rows, as 'meshparam ball' writes them
+            write_tet_mesh(staged.path_for(folder / f"solid{text}"), V, info.T, atomic=False)
+        write_tet_mesh(staged.path_for(folder / f"ball{text}"), U, T, atomic=False)  # IN's tet rows, as 'meshparam ball' writes them
         for k, ((Vs, Fs), (Vt, Tt)) in enumerate(zip(part.surfaces, part.solids)):
             stem = f"part_{k:0{digits}d}"
-            write_surface(staged.path_for(folder / f"{stem}{sext}"), Vs, Fs)
+            write_surface(staged.path_for(folder / f"{stem}{sext}"), Vs, Fs, atomic=False)
             if args.tets:
-                write_tet_mesh(staged.path_for(folder / f"{stem}{text}"), Vt, Tt)
+                write_tet_mesh(staged.path_for(folder / f"{stem}{text}"), Vt, Tt, atomic=False)
             entries.append({"index": k, "surface": str(folder / f"{stem}{sext}"),
                             "tets": str(folder / f"{stem}{text}") if args.tets else None,
                             "volume": float(part.volumes[k] * part.volume), "volume_normalized": float(part.volumes[k]),
@@ -234,14 +234,7 @@ def run_hollow(args, console) -> int:
                              ("--report", report_path), ("--picture", picture)])
     if picture is not None:
         _cli._require_matplotlib("--picture")
-    if args.capacity is not None and not 0 < args.capacity < 1:
-        from .errors import ParameterError
-
-        raise ParameterError("--capacity", args.capacity, "a number strictly between 0 and 1")
-    if args.thickness is not None and not args.thickness > 0:
-        from .errors import ParameterError
-
-        raise ParameterError("--thickness", args.thickness, "a positive length in IN's units")
+    check_options("hollow_shell", {"capacity": args.capacity, "thickness": args.thickness}, flags=True)
     V, T, info, name, seconds, tet_report = _load_solid(args, src, console)
     U, result = _ball(args, V, T, info, name, seconds, console)
 
@@ -255,11 +248,11 @@ def run_hollow(args, console) -> int:
     topology = surface_topology(*h.shell)
     with StagedOutputs() as staged:
         t = time.perf_counter()
-        write_surface(staged.path_for(out), *h.shell)
+        write_surface(staged.path_for(out), *h.shell, atomic=False)
         if cavity_path is not None:
-            write_surface(staged.path_for(cavity_path), *h.cavity)
+            write_surface(staged.path_for(cavity_path), *h.cavity, atomic=False)
         if tets_path is not None:
-            write_tet_mesh(staged.path_for(tets_path), *h.shell_solid)
+            write_tet_mesh(staged.path_for(tets_path), *h.shell_solid, atomic=False)
         seconds["write"] = time.perf_counter() - t
         if picture is not None:
             from .apps.pictures import render_shell_section

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import logging
-import math
 import os
 import time
 from contextlib import contextmanager
@@ -14,6 +13,7 @@ from .cli import (Console, UsageError, _check_targets, _check_tet_target, _requi
                   _rounded, _validate, _write_report)
 from .errors import MeshReadError
 from .io import SURFACE_FORMATS, read_surface
+from .params import check_options
 from .tetio import TET_FORMATS, read_tet_mesh, write_tet_mesh
 from .tetrahedralize import DEFAULT_EDGE_LENGTH_FRACTION, DEFAULT_EPSILON, DEFAULT_MAX_FACES
 
@@ -39,7 +39,7 @@ def run_tetrahedralize(args, console: Console) -> int:
     with StagedOutputs() as staged:
         t = time.perf_counter()
         console.progress(f"writing {out}")
-        write_tet_mesh(staged.path_for(out), Vt, Tt)
+        write_tet_mesh(staged.path_for(out), Vt, Tt, atomic=False)
         seconds["write"] = time.perf_counter() - t
         seconds["total"] = time.perf_counter() - t_start
         report = {"meshparam_version": __version__, "command": "tetrahedralize", "input": str(src),
@@ -89,16 +89,10 @@ def tetrahedralize_report(V, F, sinfo, Vt, tinfo, options: dict) -> dict:
 
 
 def _tetrahedralize_options(args) -> dict:
-    """The tetrahedralization options of ``args`` (defaults filled in), checked (UsageError)."""
+    """The tetrahedralization options of ``args`` (defaults filled in), checked (ParameterError, exit 2)."""
     length, fraction, epsilon, max_faces = args.edge_length, args.edge_length_fraction, args.epsilon, args.max_faces
-    if length is not None and not (math.isfinite(length) and length > 0):
-        raise UsageError(f"--edge-length must be a positive length, got {length!r}")
-    if fraction is not None and not (math.isfinite(fraction) and 0 < fraction <= 1):
-        raise UsageError(f"--edge-length-fraction must lie in (0, 1], got {fraction!r}")
-    if epsilon is not None and not (math.isfinite(epsilon) and 0 < epsilon < 1):
-        raise UsageError(f"--epsilon must lie in (0, 1), got {epsilon!r}")
-    if max_faces is not None and max_faces != 0 and max_faces < 4:
-        raise UsageError(f"--max-faces must be 0 (keep every face) or at least 4, got {max_faces}")
+    given = {"edge_length": length, "edge_length_fraction": fraction, "epsilon": epsilon, "max_faces": max_faces or None}
+    check_options("tetrahedralize", {k: v for k, v in given.items() if v is not None or k == "max_faces"}, flags=True)
     return {"edge_length": length,
             "edge_length_fraction": DEFAULT_EDGE_LENGTH_FRACTION if fraction is None else fraction,
             "epsilon": DEFAULT_EPSILON if epsilon is None else epsilon,
@@ -235,11 +229,11 @@ def run_ball(args, console: Console) -> int:
         if solid_path is not None:
             t = time.perf_counter()
             console.progress(f"writing {solid_path}")
-            write_tet_mesh(staged.path_for(solid_path), V, T)
+            write_tet_mesh(staged.path_for(solid_path), V, T, atomic=False)
             seconds["write_solid"] = time.perf_counter() - t
         t = time.perf_counter()
         console.progress(f"writing {out}")
-        write_tet_mesh(staged.path_for(out), result.U, T)  # IN's tets, row for row, orientation as in IN
+        write_tet_mesh(staged.path_for(out), result.U, T, atomic=False)  # IN's tets, row for row, orientation as in IN
         seconds["write"] = time.perf_counter() - t
         if histogram is not None:
             t = time.perf_counter()

@@ -15,6 +15,8 @@ so an output is never half-written.
 """
 from __future__ import annotations
 
+import contextlib
+import io
 import logging
 import os
 import re
@@ -25,6 +27,8 @@ import numpy as np
 
 from .atomic import atomic_path
 from .errors import MeshParamError, MeshReadError, MeshValidationError
+from .io import _refuse_other_format
+from .tetcounts import check_declared_counts
 
 __all__ = ["TET_FORMATS", "read_tet_mesh", "write_tet_mesh"]
 
@@ -95,14 +99,26 @@ def read_tet_mesh(path) -> tuple[np.ndarray, np.ndarray]:
     if not path.is_file() or not os.access(path, os.R_OK):
         raise MeshReadError(name, f"cannot read {str(path)!r}: not a readable file")
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # meshio warns about skipped MEDIT keywords
+        data = path.read_bytes()
+    except OSError as exc:
+        raise MeshReadError(name, f"cannot read {str(path)!r}: {exc.strerror or exc}") from None
+    _refuse_other_format(data, ext, name)
+    check_declared_counts(data, ext, name)
+    said = io.StringIO()
+    try:
+        # meshio warns about skipped MEDIT keywords, and prints its own "Warning: ..." lines (rich, on
+        # stderr: cells it cannot handle, unclosed sections): kept off the terminal, logged at debug level
+        with warnings.catch_warnings(), contextlib.redirect_stderr(said), contextlib.redirect_stdout(said):
+            warnings.simplefilter("ignore")
             # the format module's reader: meshio.read() prints and calls sys.exit(1) on a ReadError
             mesh = getattr(meshio, _READ_FORMAT[ext]).read(str(path))
     except Exception as exc:  # meshio raises ReadError, ValueError, IndexError, ... on bad input
-        reason = f"{type(exc).__name__}: {str(exc).strip()}" if str(exc).strip() else f"meshio {type(exc).__name__}"
+        text = " ".join(str(exc).split())  # one line
+        reason = f"{type(exc).__name__}: {text}" if text else f"meshio {type(exc).__name__}"
         raise MeshReadError(name, f"cannot parse {str(path)!r} as {_READ_FORMAT[ext]}: {reason}") from None
 
+    if said.getvalue().strip():
+        log.debug("%s: meshio said: %s", name, " ".join(said.getvalue().split()))
     points = np.asarray(mesh.points)
     if points.ndim != 2 or points.shape[0] == 0:
         raise MeshValidationError(name, "empty", f"the file has no points (points shape {points.shape})")
@@ -142,7 +158,7 @@ def read_tet_mesh(path) -> tuple[np.ndarray, np.ndarray]:
     return V, T
 
 
-def write_tet_mesh(path, V, T, *, boundary_faces=None) -> None:
+def write_tet_mesh(path, V, T, *, boundary_faces=None, atomic: bool = True) -> None:
     """Write a tetrahedral mesh atomically, the format chosen by the extension.
 
     Parameters
@@ -158,6 +174,9 @@ def write_tet_mesh(path, V, T, *, boundary_faces=None) -> None:
         Triangles written as a second cell block after the tets (e.g. the outward boundary from
         :func:`meshparam.tetvalidation.boundary_faces`). Readers that expect them (TetGen-style MEDIT
         files) get them; :func:`read_tet_mesh` ignores them.
+    atomic : bool
+        Write to a temporary file beside ``path`` and rename it into place (default). ``False`` writes
+        ``path`` itself, for a path that is already a temporary one (:class:`meshparam.atomic.StagedOutputs`).
 
     Raises
     ------
@@ -197,6 +216,11 @@ def write_tet_mesh(path, V, T, *, boundary_faces=None) -> None:
     if fmt != "gmsh22":
         cell_data = {}
     mesh = meshio.Mesh(V, cells, cell_data=cell_data)
+    if not atomic:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            meshio.write(path, mesh, file_format=fmt)
+        return
     with atomic_path(path) as tmp, warnings.catch_warnings():
         warnings.simplefilter("ignore")
         meshio.write(tmp, mesh, file_format=fmt)
@@ -240,3 +264,4 @@ def _medit_points_float64(path: Path, V32: np.ndarray) -> np.ndarray:
     if not np.allclose(V, V32, rtol=1e-6, atol=1e-30 + 1e-6 * np.abs(V32).max()):
         return V32
     return np.ascontiguousarray(V)
+

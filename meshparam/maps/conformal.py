@@ -10,6 +10,7 @@ from ..bijectivity import folded_faces, repair_sphere_folds
 from ..errors import NotRepresentableError
 from ..geometry import element_columns, face_areas
 from ..laplacian import LaplacianPattern, cotangent_corner_weights, intrinsic_delaunay
+from ..params import check_options
 from ..solvers import DirichletSolver, SolverName
 from .common import (check_finite, check_sphere_image, orient_like_source, pick_backend, prepare_surface,
                      raise_folds_left)
@@ -258,6 +259,7 @@ def spherical_conformal_map(V, F, *, max_iterations: int = 50, tolerance: float 
     >>> np.allclose(np.linalg.norm(U, axis=1), 1)      # doctest: +SKIP
     True
     """
+    check_options("spherical_conformal_map", locals())
     t0 = time.perf_counter()
     V, F, Vn, orientation = prepare_surface(V, F, validate=validate, name=name)
     if laplacian not in ("cotangent", "intrinsic_delaunay"):
