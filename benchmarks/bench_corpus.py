@@ -8,7 +8,8 @@ the robustness issue:
 - conformal: exit 0, 0 folds, mean angle distortion <= 1.02 x the better of FLASH and the authors'
   CEM among those that are (nearly) fold-free (at most 0.5 % of the faces folded);
 - equiareal: exit 0, 0 folds, area-ratio SD <= the authors' SEM, and the angle distortion within
-  10 % of theirs unless our SD is at most half of theirs; SD <= 0.05 where the peer folds;
+  10 % of theirs unless our SD is at most half of theirs; SD <= 0.05 where the peer folds more than
+  5 % of the faces (octopus, small intestines);
 - ball: exit 0, 0 inverted tets, 0 folded boundary faces, D (6.1) <= 1/2 of the authors' VSEM.
   Their seconds were taken on a shared machine (the corpus MANIFEST): shown, not judged.
 
@@ -34,8 +35,11 @@ ROOT = Path(__file__).resolve().parents[1]
 MESHES = ROOT.parent / "shared" / "meshes"
 CORPUS = MESHES / "corpus"
 SURFACE_EXT = (".obj", ".off", ".ply", ".stl")
-#: a peer whose map folds at most this fraction of the faces counts as (nearly) fold-free
+#: a conformal peer whose map folds at most this fraction of the faces counts as (nearly) fold-free
 NEARLY_FOLD_FREE = 0.005
+#: the authors' SEM is the reference where it folds at most this fraction of the faces (it folds 0.5-1 %
+#: of limbs and fins); where it folds more (octopus, small intestines) an SD of 0.05 is asked
+SEM_USABLE = 0.05
 
 
 def meshparam_command() -> list[str]:
@@ -91,12 +95,14 @@ def run_case(kind: str, path: Path, method: str, timeout: float) -> dict:
             "report": rep, "stderr": stderr.strip().splitlines()[-1:] if stderr.strip() else []}
 
 
-def _peer(anchors, mesh, name, faces):
+def _peer(anchors, mesh, name, faces, figure, share=NEARLY_FOLD_FREE):
+    """The peer's record where it is usable: its ``figure`` is finite and it folds at most ``share`` of the faces."""
+    import math
+
     rec = anchors.get((mesh, name))
-    if rec is None:
+    if rec is None or not isinstance(rec.get(figure), (int, float)) or not math.isfinite(rec[figure]):
         return None
-    ok = rec.get("flips", 0) <= NEARLY_FOLD_FREE * faces
-    return rec if ok else None
+    return rec if rec.get("flips", 0) <= share * faces else None
 
 
 def judge(kind: str, method: str, path: Path, res: dict, anchors: dict) -> dict:
@@ -115,13 +121,14 @@ def judge(kind: str, method: str, path: Path, res: dict, anchors: dict) -> dict:
         row.update(size=faces, folds=folds, ours_angle=m["angle_distortion_mean_deg"], ours_sd=m["area_ratio_sd"],
                    note=rep.get("map", {}).get("info", {}).get("note", ""))
         if method == "conformal":
-            peers = [p for p in (_peer(anchors, mesh, "flash", faces), _peer(anchors, mesh, "yueh_cem", faces)) if p]
+            peers = [p for p in (_peer(anchors, mesh, "flash", faces, "angle_mean_deg"),
+                                 _peer(anchors, mesh, "yueh_cem", faces, "angle_mean_deg")) if p]
             best = min((p["angle_mean_deg"] for p in peers), default=None)
             row.update(peer=best, ratio=(m["angle_distortion_mean_deg"] / best) if best else 0.0)
             row["ok"] = folds == 0 and (best is None or m["angle_distortion_mean_deg"] <= 1.02 * best)
         else:
             sem = anchors.get((mesh, "yueh_sem"))
-            usable = _peer(anchors, mesh, "yueh_sem", faces)
+            usable = _peer(anchors, mesh, "yueh_sem", faces, "area_ratio_sd", SEM_USABLE)
             if usable:
                 sd_ok = m["area_ratio_sd"] <= usable["area_ratio_sd"]
                 angle_ok = (m["angle_distortion_mean_deg"] <= 1.10 * usable["angle_mean_deg"]
