@@ -143,8 +143,8 @@ def judge(kind: str, method: str, path: Path, res: dict, anchors: dict) -> dict:
         vsem = anchors.get((mesh, "yueh_vsem"))
         inv = m.get("inverted_tets", 0)
         folds = m.get("boundary_folded_faces", m.get("folded_boundary_faces", 0))
-        D = m.get("volume_distortion")
-        row.update(size=rep.get("n_tets"), folds=folds, inverted=inv, ours_D=D)
+        D = m.get("total_volume_distortion")
+        row.update(size=m.get("n_tets"), folds=folds, inverted=inv, ours_D=D)
         if vsem:
             row.update(peer=vsem["volume_distortion"], peer_s=vsem["seconds"],
                        ratio=D / (0.5 * vsem["volume_distortion"]))

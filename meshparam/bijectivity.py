@@ -81,6 +81,12 @@ def _rotation_to_south(d: np.ndarray) -> np.ndarray:
     return np.eye(3) + vx + vx @ vx / (1.0 + c)
 
 
+#: The repair stops after this many rounds in a row that lower no region's folds (each frees one ring
+#: more); and it untangles (L-BFGS) only regions of at most :data:`UNTANGLE_VERTICES` vertices.
+STALL_ROUNDS = 4
+UNTANGLE_VERTICES = 5000
+
+
 def _untangle_region(U: np.ndarray, faces: np.ndarray, I: np.ndarray, R: np.ndarray, orientation: float):
     """New positions (rotated frame) of the free vertices ``I`` that unfold the faces ``faces``.
 
@@ -170,7 +176,7 @@ def repair_sphere_folds(V: np.ndarray, F: np.ndarray, U: np.ndarray, *, orientat
     adj = (W + W.T).tocsr()
     adj.data[:] = 1.0
     vf = sp.csr_matrix((np.ones(F.size), (F.ravel(), np.repeat(np.arange(len(F)), 3))), shape=(n, len(F)))
-    rings = 1
+    rings, stalled = 1, 0
     for rnd in range(max_rounds):
         free = np.zeros(n, dtype=bool)
         free[F[folded].ravel()] = True
@@ -201,7 +207,7 @@ def repair_sphere_folds(V: np.ndarray, F: np.ndarray, U: np.ndarray, *, orientat
             trial = U.copy()
             trial[I] = inverse_stereographic(sol[:, 0] + 1j * sol[:, 1]) @ R
             after = folded_faces(trial, F[faces], orientation=orientation).size
-            if after >= before:
+            if after >= before and I.size <= UNTANGLE_VERTICES:
                 # a convex combination is bijective only inside a convex boundary; around the folds
                 # of a far-from-conformal map (Alg. 4.3's) it folds more: untangle the region instead
                 trial[I] = _untangle_region(U, F[faces], I, R, orientation) @ R
@@ -213,6 +219,14 @@ def repair_sphere_folds(V: np.ndarray, F: np.ndarray, U: np.ndarray, *, orientat
         new_folded = folded_faces(U, F, orientation=orientation)
         if not improved or new_folded.size >= folded.size:
             rings += 1
+            stalled += 1
+            if stalled >= STALL_ROUNDS:
+                log.warning("bijectivity repair: %d rounds without progress; stopping with %d folds", stalled,
+                            new_folded.size)
+                folded = new_folded
+                break
+        else:
+            stalled = 0
         folded = new_folded
         if folded.size == 0:
             log.info("bijectivity repair: %d folded faces fixed in %d rounds", start, rnd + 1)

@@ -29,15 +29,11 @@ import numpy as np
 SEED = 15
 _NUMBER = re.compile(rb"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
 
-#: Exit-1 messages whose cause lies in the numerics of meshparam/maps (the robustness issue's, not the
-#: inputs'): recorded, and excluded from the failures by exactly this category. The conformal map's
-#: NumericalError (maps/conformal.py) on mutants whose vertex rows were moved (swapped lines, a coordinate
-#: turned into another number): the surface is still a closed genus-0 manifold but intersects itself, and
-#: the bijectivity repair gives up, e.g. knight_1k.off mutant 86 "line 25: number '0.578698992729187' -> '-1'".
-NUMERICS_EXIT_1: tuple[str, ...] = (
-    r"^meshparam: error: \S+: \d+ folded faces remain after the bijectivity repair \(of \d+\); the conformal "
-    r"map is not bijective -- this is a bug",
-)
+#: Exit-1 messages whose cause lies in the numerics of meshparam/maps, recorded and excluded from the
+#: failures by exactly their category. None now: the conformal map's "folded faces remain" on
+#: self-intersecting mutants (knight_1k.off mutant 86, spot.obj mutant 6) ends in a mapped surface or in
+#: exit 3 (NotRepresentableError, the measured area ratio) since the repair works region by region.
+NUMERICS_EXIT_1: tuple[str, ...] = ()
 
 
 @dataclass
