@@ -7,7 +7,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .geometry import corner_angles, cross_columns, dot_columns, element_columns
+from .geometry import corner_angles, corner_edges, cross_columns, dot_columns, element_columns
 from .maps.stereographic import inverse_stereographic, stereographic
 
 log = logging.getLogger(__name__)
@@ -22,11 +22,9 @@ def face_dets(U: np.ndarray, F: np.ndarray) -> np.ndarray:
     thousands of folds on maps whose limbs are compressed that far (human_man_14k: 1378 against 78).
     Its sign does not change when the vertices are rescaled onto the sphere.
     """
-    p0, p1, p2 = element_columns(U, np.ascontiguousarray(F.T))
-    a = [p1[i] - p0[i] for i in range(3)]
-    b = [p2[i] - p0[i] for i in range(3)]
-    n = cross_columns(a, b)
-    return dot_columns(n, [(p0[i] + p1[i] + p2[i]) / 3.0 for i in range(3)])
+    p = element_columns(U, np.ascontiguousarray(F.T))
+    n = cross_columns(*corner_edges(p))
+    return dot_columns(n, [(p[0][i] + p[1][i] + p[2][i]) / 3.0 for i in range(3)])
 
 
 def folded_faces(U: np.ndarray, F: np.ndarray, *, orientation: float = 1.0) -> np.ndarray:
@@ -100,8 +98,6 @@ def _untangle_region(U: np.ndarray, faces: np.ndarray, I: np.ndarray, R: np.ndar
     h = stereographic(U @ R.T)
     # the chart (projection from the north pole) reverses the sphere's orientation
     sign = -orientation
-    free_pos = -np.ones(U.shape[0], dtype=np.int64)
-    free_pos[I] = np.arange(I.size)
     x0 = np.column_stack([h[I].real, h[I].imag]).ravel()
     P = np.column_stack([h.real, h.imag])
 
@@ -128,19 +124,15 @@ def _untangle_region(U: np.ndarray, faces: np.ndarray, I: np.ndarray, R: np.ndar
             np.add.at(g, faces[:, k], coef[:, None] * d)
         return float((viol * viol).sum()) / eps**2, g[I].ravel() / eps**2
 
-
-    best = [x0]
+    unfolded = []
 
     def stop(x):
         if np.all(areas_of(x)[1] > 0):
-            best[0] = x.copy()
-            raise StopIteration
+            unfolded.append(x.copy())
+            raise StopIteration  # scipy >= 1.11 ends the minimisation here
 
-    try:
-        res = minimize(fun, x0, jac=True, method="L-BFGS-B", callback=stop, options={"maxiter": 500})
-        x = res.x
-    except StopIteration:
-        x = best[0]
+    res = minimize(fun, x0, jac=True, method="L-BFGS-B", callback=stop, options={"maxiter": 500})
+    x = unfolded[0] if unfolded else res.x
     return inverse_stereographic(x[0::2] + 1j * x[1::2])
 
 

@@ -89,12 +89,13 @@ def corner_angles(V: np.ndarray, F: np.ndarray) -> np.ndarray:
 def signed_volume(V: np.ndarray, F: np.ndarray) -> float:
     """Signed volume enclosed by a closed triangle mesh (positive when faces point outward).
 
-    The vertices are centred on their mean first: at coordinates ~1e3 and an extent ~1e-6 the plain
-    sum of ``v0 . (v1 x v2)`` cancels to the wrong sign (DESIGN.md section 6).
+    The products are taken about one of the mesh's own vertices (the volume of a closed surface does not
+    depend on the apex): about the origin, at coordinates ~1e3 and an extent ~1e-6, the plain sum of
+    ``v0 . (v1 x v2)`` cancels to the wrong sign (DESIGN.md section 6).
     """
-    used = np.unique(F) if F.size else np.zeros(0, dtype=np.int64)
-    centre = V[used].mean(axis=0) if used.size else np.zeros(3)
-    return float(triple_products(V - centre, F).sum() / 6.0)
+    if not F.size:
+        return 0.0
+    return float(triple_products(V - V[F[0, 0]], F).sum() / 6.0)
 
 
 def normalize_surface(V: np.ndarray, F: np.ndarray, *, total_area: float = 4.0 * np.pi):

@@ -129,7 +129,7 @@ def validate_surface(V, F, *, name: str = "mesh") -> SurfaceInfo:
         raise MeshValidationError(name, defects[0][0], defects[0][1], defects=defects)
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F).astype(np.int64, copy=False)
-    volume = signed_volume(V - V.mean(axis=0), F)
+    volume = signed_volume(V, F)
     return SurfaceInfo(
         n_vertices=len(V),
         n_faces=len(F),

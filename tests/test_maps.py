@@ -115,7 +115,7 @@ def test_cem_energy_decreases_and_result_report():
 
     Vn = normalize_surface(V, F)[0]
     pat = LaplacianPattern(F, V.shape[0])
-    E = conformal_energy(pat, pat.assemble_data(cotangent_corner_weights(Vn, F)), res.U, F)
+    E = conformal_energy(pat.matrix(pat.assemble_data(cotangent_corner_weights(Vn, F))), res.U, F)
     assert np.isclose(E, h.min(), rtol=1e-6)
     rep = res.report()
     assert rep["method"] == "conformal" and rep["metrics"]["folded_faces"] == 0

@@ -60,15 +60,15 @@ def _delta_boundary(V: np.ndarray, face: np.ndarray) -> np.ndarray:
                      0.0 - 1j / height])
 
 
-def dirichlet_energy(data_pattern, data: np.ndarray, U: np.ndarray) -> float:
-    """``E_D(f) = 1/2 trace(f^T L_D f)`` (eq. 4.1)."""
-    L = data_pattern.matrix(data)
+def dirichlet_energy(L, U: np.ndarray) -> float:
+    """``E_D(f) = 1/2 trace(f^T L_D f)`` (eq. 4.1) for the assembled Laplacian ``L``."""
     return 0.5 * float(np.einsum("ij,ij->", U, L @ U))
 
 
-def conformal_energy(data_pattern, data: np.ndarray, U: np.ndarray, F: np.ndarray) -> float:
-    """``E_C(f) = E_D(f) - A(f)`` (eq. 4.1 less the chordal image area): zero exactly for conformal maps."""
-    return dirichlet_energy(data_pattern, data, U) - image_area(U, F)
+def conformal_energy(L, U: np.ndarray, F: np.ndarray, area: float | None = None) -> float:
+    """``E_C(f) = E_D(f) - A(f)`` (eq. 4.1 less the chordal image area ``area``, measured if not given):
+    zero exactly for conformal maps."""
+    return dirichlet_energy(L, U) - (image_area(U, F) if area is None else area)
 
 
 def cem_iterations(Vn, F, pattern, solver, L_data, *, max_iterations, tolerance, radius, history):
@@ -94,11 +94,12 @@ def cem_iterations(Vn, F, pattern, solver, L_data, *, max_iterations, tolerance,
     area_g = image_area(g, F)
     if area_g < COLLAPSE_FRACTION * 4 * np.pi:
         raise NotRepresentableError(f"CEM initial map (4.7) collapsed: its image covers {area_g:.3g} "
-                             f"of the sphere's 4 pi (the mesh is numerically degenerate)")
+                                    f"of the sphere's 4 pi (the mesh is numerically degenerate)")
     g = mobius_balance(g, F, face_areas(Vn, F))
     h = stereographic(g)
     area_g = image_area(g, F)
-    best_E = conformal_energy(pattern, L_data, g, F)
+    L = pattern.matrix(L_data)  # L_D does not change: assembled once for the energies
+    best_E = conformal_energy(L, g, F, area_g)
     best = g
     history.append(best_E)
     # The index set B of (4.4) alternates between two regions (the inversion swaps the
@@ -120,7 +121,7 @@ def cem_iterations(Vn, F, pattern, solver, L_data, *, max_iterations, tolerance,
         if not area_f >= STEP_COLLAPSE_FRACTION * area_g:
             log.debug("CEM: step collapses the image; stopping")
             break
-        Ef = conformal_energy(pattern, L_data, f, F)
+        Ef = conformal_energy(L, f, F, area_f)
         if not np.isfinite(Ef):
             log.debug("CEM: non-finite energy; stopping")
             break

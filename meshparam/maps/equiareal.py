@@ -101,10 +101,11 @@ def sem_iterations(Vn, F, pattern, dsolver, U, *, source_areas, orientation, max
     return U, accepted
 
 
-def area_ratios_sd(U: np.ndarray, F: np.ndarray, source_areas: np.ndarray) -> float:
-    """SD of the normalised area ratios (DESIGN.md section 4), the figure the refined map is judged by."""
-    a = face_areas(U, F)
-    return float(((a / a.sum()) / (source_areas / source_areas.sum())).std())
+def area_ratios_sd(Vn: np.ndarray, F: np.ndarray, U: np.ndarray) -> float:
+    """SD of the area ratios (:func:`meshparam.metrics.area_ratios`), the figure the refined map is judged by."""
+    from ..metrics import area_ratios
+
+    return float(area_ratios(Vn, F, U).std())
 
 
 def published_warm_up(Vn, F, pattern, dsolver, U, *, source_areas, orientation, stall, tolerance, radius, history,
@@ -145,7 +146,7 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
     method : {"refined", "paper"}
         ``"paper"``: Alg. 4.3 as published (iterate (4.10) until the stretch energy
         decreases by less than ``tolerance``, at most ``max_iterations`` times), then the
-        bijectivity repair of App. B.2. ``"refined"`` (default): at most
+        bijectivity repair of App. B.2. ``"refined"`` (default):
         at most ``sem_iterations_max`` fold-free iterations of (4.10), then the Gauss-Newton
         refinement of :mod:`meshparam.maps.area_newton` (at most ``max_iterations`` steps), which
         measures the area ratios on the sphere itself and never folds a face. Where it stalls short of
@@ -275,7 +276,7 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
             run()
             if candidates and np.sqrt(log_area_energy(candidates[-1][0], F, source_areas)) <= area_tolerance:
                 break
-        U, n_sem, n_gn, hist = min(candidates, key=lambda c: area_ratios_sd(c[0], F, source_areas))
+        U, n_sem, n_gn, hist = min(candidates, key=lambda c: area_ratios_sd(Vn, F, c[0]))
         history[:] = hist
         timings["gauss_newton"] = time.perf_counter() - t
     check_finite(U, "SEM")
