@@ -81,7 +81,7 @@ def _rotation_to_south(d: np.ndarray) -> np.ndarray:
 
 #: The repair stops after this many rounds in a row that lower no region's folds (each frees one ring
 #: more); and it untangles (L-BFGS) only regions of at most :data:`UNTANGLE_VERTICES` vertices.
-STALL_ROUNDS = 4
+STALL_ROUNDS = 12
 UNTANGLE_VERTICES = 5000
 
 
