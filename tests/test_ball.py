@@ -6,7 +6,7 @@ from meshparam.errors import MeshValidationError
 from meshparam.maps.ball import ball_volume_preserving_map, lbfgs_iteration_cap, normalize_solid
 from meshparam.maps.untangle import polish_ball_map, untangle_ball_map
 from meshparam.maps.volume_newton import refine_volume
-from meshparam.bijectivity import folded_faces
+from meshparam.bijectivity import face_dets, folded_faces
 from meshparam.geometry import face_areas
 from meshparam.tetbijectivity import inverted_tets
 from meshparam.tetlaplacian import TetLaplacianPattern, tet_volumes
@@ -66,13 +66,38 @@ def test_spot_tet_published_inverts_refined_does_not():
     assert refined.metrics["boundary_folded_faces"] == 0
     assert refined.metrics["total_volume_distortion"] < 0.5 * paper["total_volume_distortion"]
     assert refined.iterations > 0 and np.all(np.diff(refined.energy_history[-5:]) <= 0)
-    # the harmonic map's tangle is wide here (the untangling frees > 10 % of the vertices), so the
-    # L-BFGS gets more than its usual iterations
-    from meshparam.maps.ball import WIDE_TANGLE_SHARE, lbfgs_iteration_cap
+    # the boundary map inverts cap tets (four corners on the boundary) here: positive before the interior is placed
+    caps = refined.info["cap_tets"]
+    assert caps["cap_tets"] > 0 and caps["inverted_after"] == 0
 
-    assert refined.info["untangling"]["freed_vertices"] > WIDE_TANGLE_SHARE * len(V)
-    lb = refined.info["lbfgs"]
-    assert lb["iterations"] + lb["star"]["iterations"] > lbfgs_iteration_cap("refined", len(T))
+
+def test_cap_tets_untangled_on_the_sphere():
+    from meshparam.maps.untangle import untangle_cap_tets
+
+    V, T = ball_grid(6)
+    Vn = normalize_solid(V, T)
+    n = len(V)
+    F = boundary_faces(T)
+    boundary = np.zeros(n, dtype=bool)
+    boundary[np.unique(F)] = True
+    U = Vn.copy()
+    U[boundary] /= np.linalg.norm(U[boundary], axis=1, keepdims=True)
+    cap = np.flatnonzero(boundary[T].all(axis=1))
+    assert cap.size > 0
+    U0 = U.copy()
+    # push one corner of a cap tet across the plane of the other three, along the sphere
+    a, b, c, d = T[cap[0]]
+    U[d] = U[d] + 1.5 * ((U[a] + U[b] + U[c]) / 3 - U[d])
+    U[d] /= np.linalg.norm(U[d])
+    assert tet_volumes(U, T[cap]).min() < 0
+    vol = np.abs(tet_volumes(Vn, T))
+    share = np.full(len(F), 4 * np.pi / 3 / len(F))
+    X, info = untangle_cap_tets(U, T, boundary, F, vol * (4 * np.pi / 3 / vol.sum()), share)
+    assert info["inverted_before"] >= 1 and info["inverted_after"] == 0
+    assert tet_volumes(X, T[cap]).min() > 0
+    assert (face_dets(X, F) > 0).all()
+    np.testing.assert_allclose(np.linalg.norm(X[boundary], axis=1), 1.0, atol=1e-12)
+    np.testing.assert_array_equal(X[~boundary], U0[~boundary])  # interior rows untouched
 
 
 def test_planted_inversions_are_untangled():
@@ -180,8 +205,9 @@ def test_octopus_with_tets_all_on_the_boundary_maps_bijectively():
     res = ball_volume_preserving_map(V, T, return_result=True)
     _contract(V, T, res.U)
     assert res.metrics["boundary_folded_faces"] == 0
-    assert res.info["untangling"]["inverted_before"] > 0
-    assert res.metrics["total_volume_distortion"] < 0.5
+    caps = res.info["cap_tets"]  # the boundary map inverts some of them; made positive on the sphere
+    assert caps["inverted_before"] > 0 and caps["inverted_after"] == 0
+    assert res.metrics["total_volume_distortion"] < 0.4
 
 
 def test_invalid_solid_rejected():

@@ -18,7 +18,7 @@ from ..tetlaplacian import TetLaplacianPattern, tet_volumes
 from .common import check_ball_image, check_finite, pick_backend
 from .equiareal import spherical_area_preserving_map
 from .result import MapResult
-from .untangle import polish_ball_map, untangle_ball_map
+from .untangle import polish_ball_map, untangle_ball_map, untangle_cap_tets
 from .volume_lbfgs import SHIFT as METRIC_SHIFT, refine_ball_lbfgs
 from .volume_newton import refine_volume
 
@@ -243,6 +243,15 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
     fixed[bverts] = True
     X = np.zeros((n, 3))
     X[bverts] = sphere.U
+    caps = None
+    if method != "paper":
+        # tets with four boundary corners take their volume from the boundary map alone: made positive
+        # on the sphere before the interior is placed (docs/decisions.md D8)
+        t = time.perf_counter()
+        vs_share = vs * (4.0 * np.pi / 3.0 / vs.sum())
+        fa = face_areas(Vn, Fb)
+        X, caps = untangle_cap_tets(X, T_work, fixed, Fb, vs_share, fa * (4.0 * np.pi / 3.0 / fa.sum()))
+        timings["cap_tets"] = time.perf_counter() - t
 
     # harmonic extension (step 4)
     t = time.perf_counter()
@@ -310,33 +319,39 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
                                     solver=gn_solver, volume_tolerance=2e-3, rel_tolerance=GN_REL_TOLERANCE,
                                     history=history)
         timings["gauss_newton"] = time.perf_counter() - t
-        if inverted_tet_mask(g, T_work).any() or folded_faces(g, Fb).size:
+        tangled = bool(inverted_tet_mask(g, T_work).any() or folded_faces(g, Fb).size)
+        if tangled:
             t = time.perf_counter()
             g, untangled = untangle_ball_map(g, T_work, fixed, Fb, vol_share, face_share)
             wide = untangled["freed_vertices"] > WIDE_TANGLE_SHARE * n and not large
             very_wide = untangled["freed_vertices"] > VERY_WIDE_TANGLE_SHARE * n and not large
-            if wide and (not lbfgs or boundary_bound or very_wide):
-                # a tangle this wide (limbs with no interior vertex) leaves near-flat tets everywhere,
-                # which stall the damped Gauss-Newton steps: a barrier descent first. The L-BFGS needs it
-                # only where nearly every vertex is on the boundary (octopus_low_tet, 8 of 452 inside:
-                # D = 0.38 with it, 0.77 without; spot_tet, 28 % inside: 0.0100 with it, 0.0096 without)
-                # or where the tangle was very wide (VERY_WIDE_TANGLE_SHARE)
-                g, untangled["polish"] = polish_ball_map(g, T_work, fixed, Fb, vol_share, face_share,
-                                                         iterations=int(min(3000, max(200, 3e6 / len(T_work)))))
             timings["untangle"] = time.perf_counter() - t
-            if not skip_gn:
-                t = time.perf_counter()
-                g, more = refine_volume(g, T_work, vs, pattern, fixed, boundary_faces=Fb,
-                                        max_iterations=gn_iterations, solver=gn_solver, volume_tolerance=2e-3,
-                                        rel_tolerance=GN_REL_TOLERANCE, history=history)
-                n_gn += more
-                timings["gauss_newton"] += time.perf_counter() - t
+        if (boundary_bound and not large and (tangled or caps["inverted_before"])) or (wide and (not lbfgs or very_wide)):
+            # a tangle this wide (limbs with no interior vertex) leaves near-flat tets everywhere, which
+            # stall the damped Gauss-Newton steps: a barrier descent first. The L-BFGS needs it only where
+            # nearly every vertex is on the boundary (octopus_low_tet, 8 of 452 inside: D = 0.38 with it,
+            # 0.77 without; spot_tet, 28 % inside: 0.0100 with it, 0.0096 without), there also after
+            # an untangling of the cap tets alone, or where the tangle was very wide (VERY_WIDE_TANGLE_SHARE)
+            t = time.perf_counter()
+            g, polish = polish_ball_map(g, T_work, fixed, Fb, vol_share, face_share,
+                                        iterations=int(min(3000, max(200, 3e6 / len(T_work)))))
+            if untangled is not None:
+                untangled["polish"] = polish
+            timings["polish"] = time.perf_counter() - t
+        if tangled and not skip_gn:
+            t = time.perf_counter()
+            g, more = refine_volume(g, T_work, vs, pattern, fixed, boundary_faces=Fb,
+                                    max_iterations=gn_iterations, solver=gn_solver, volume_tolerance=2e-3,
+                                    rel_tolerance=GN_REL_TOLERANCE, history=history)
+            n_gn += more
+            timings["gauss_newton"] += time.perf_counter() - t
         if lbfgs or large_star:
             t = time.perf_counter()
-            # the source's Laplacian, or above LBFGS_LARGE_VERTICES the stretch Laplacian (4.17) of the last
-            # iterate of (4.20): the star phase then starts from a map far from the source
-            metric = (_regularized(pattern, be.tet_stretch_laplacian_data(pattern, Vn, T_work, g), graph)
-                      if large_star else laplacian.copy())
+            # the untangled map's own cotangent Laplacian (its geometry, not the source's: slug_12k_tet D 0.029
+            # against 0.082 after 300 iterations, docs/decisions.md D8), or above LBFGS_LARGE_VERTICES the
+            # stretch Laplacian (4.17) of the last iterate of (4.20)
+            metric = _regularized(pattern, be.tet_stretch_laplacian_data(pattern, Vn, T_work, g)
+                                  if large_star else be.tet_laplacian_data(pattern, g, T_work), graph)
             metric[pattern.diag_pos] *= 1.0 + METRIC_SHIFT
             precond = dsolver.preconditioner(metric)
             if large_star:
@@ -367,7 +382,7 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
                     timings=timings, metrics=metrics,
                     info={"boundary": sphere.report(), "n_boundary_vertices": int(bverts.size),
                           "gauss_newton_iterations": n_gn, "backend": be.describe(), "untangling": untangled,
-                          "factorizations": dsolver.factorizations, "volume_solver": type(dsolver).__name__,
+                          "cap_tets": caps, "factorizations": dsolver.factorizations, "volume_solver": type(dsolver).__name__,
                           "lbfgs": lbfgs_info,
                           "gauss_newton": ("skipped (large)" if large else
                                            f"not used ({method})" if method in ("refined", "fast") else None)})

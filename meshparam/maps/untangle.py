@@ -9,7 +9,7 @@ paper counts such tets; it does not remove them.
 Here the inverted tets and folded boundary faces are removed by minimising a one-sided quadratic
 penalty that is zero exactly when every element has at least a ``margin`` of its volume share,
 
-    E = sum_tau (max(0, m |tau| - |f(tau)|) / s)^2 + sum_t (max(0, m c_t - det(f(t)) / 6) / s_c)^2,
+    E = sum_tau (max(0, m |tau| - |f(tau)|) / |tau|)^2 + sum_t (max(0, m c_t - det(f(t)) / 6) / c_t)^2,
 
 over the vertices near the defects (the rest stay fixed), with boundary vertices parametrised
 radially (``x = p / |p|``) so they stay on the unit sphere, by L-BFGS in the metric of the freed
@@ -17,8 +17,14 @@ vertices' graph Laplacian (:func:`meshparam.maps.volume_lbfgs.preconditioned_lbf
 share of the ball's volume in the source, ``c_t`` a boundary face's share of it by area, and
 ``det(f(t)) / 6`` the signed volume of the cone from the centre over the face: positive exactly
 when the face is unfolded on the sphere (App. B.1). With every tet positive and every boundary
-face unfolded the map is a bijection onto the inscribed polyhedron (its degree is 1). The region
-grows when the penalty cannot reach zero inside it.
+face unfolded the map is a bijection onto the inscribed polyhedron (its degree is 1). The first
+round frees only the defects' own vertices; the region grows when the penalty stops making progress
+inside it.
+
+:func:`untangle_cap_tets` runs the same on the boundary map alone, before the interior is placed:
+a tet with all four corners on the boundary has the volume the boundary map gives it, and where that
+is negative (a boundary edge that is not locally Delaunay on the sphere under a cap tet) no interior
+move can fix it.
 """
 from __future__ import annotations
 
@@ -37,24 +43,24 @@ log = logging.getLogger(__name__)
 #: Share of its volume (or cone volume) that the penalty asks of every element near a defect.
 MARGIN = 0.05
 #: The minimisation stops once every element near the defects holds this fraction of its margin: the
-#: barrier refinement that follows does the rest. (Driving the penalty to exactly zero took 8670 L-BFGS
-#: iterations and 33 s on fTetWild's solid of spot.obj, ending at 2e-9.)
+#: barrier refinement that follows does the rest.
 CLEAR = 0.2
-#: ... or once the penalty gains less than :data:`STALL_GAIN` over :data:`STALL_ITERATIONS` iterations, when
-#: every element is positive (or when a wider region is still to come): the knight_1k solid's last round
-#: took 7172 iterations (29 s) to go from positive to a penalty of 4e-9.
+#: ... or this many iterations after every element turned positive (the barrier refinement needs a
+#: bijective start, not a margin) ...
+POSITIVE_ITERATIONS = 20
+#: ... or, in a round that is not the last, once over this many iterations neither the count of inverted
+#: and folded elements has fallen nor the penalty by :data:`PROGRESS_GAIN`: the next round frees a wider
+#: region around those left (docs/decisions.md D8).
+PROGRESS_ITERATIONS = 60
+PROGRESS_GAIN = 0.05
+#: ... or, in the last round, once the penalty gains less than :data:`STALL_GAIN` over
+#: :data:`STALL_ITERATIONS` iterations with every element positive.
 STALL_ITERATIONS = 200
 STALL_GAIN = 0.01
-#: ... or :data:`POSITIVE_ITERATIONS` iterations after every element turned positive (the barrier refinement
-#: needs a bijective start, not a margin), and a round that is not the last stops after
-#: :data:`ROUND_ITERATIONS` (the knight_1k solid's first round: 6029 iterations, 24 s, one tet still
-#: inverted, which the next, wider round untangled in 400).
-POSITIVE_ITERATIONS = 100
-ROUND_ITERATIONS = 1000
 
 
-def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: float = MARGIN, rings: int = 2,
-                      max_rounds: int = 5, max_iterations: int = 20_000):
+def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: float = MARGIN, rings: int = 1,
+                      max_rounds: int = 7, max_iterations: int = 20_000, neighbours=None, persist: bool = True):
     """Remove inverted tets and folded boundary faces of a ball map (module docstring).
 
     Parameters
@@ -71,8 +77,14 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
     face_share : (m,) float array
         Each boundary face's share of the ball's volume (e.g. by source area).
     margin, rings, max_rounds, max_iterations
-        Penalty margin; initial rings of neighbours freed around the defects (doubled each round
-        that does not untangle); rounds before giving up; L-BFGS iterations per round.
+        Penalty margin; rings of neighbours freed around the defects in the second round (the first
+        frees only the defects' own vertices; each later round doubles the rings); rounds before giving
+        up; L-BFGS iterations per round.
+    neighbours : sequence of int arrays, optional
+        Elements (rows of vertex indices) through which the rings grow; default ``[T]``.
+    persist : bool
+        The last round stops on a stalled penalty only once every element is positive (``True``), or
+        also before (``False``: what is left goes to a later stage).
 
     Returns
     -------
@@ -100,10 +112,9 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
     seeds[T[bad_t].ravel()] = True
     seeds[faces[bad_f].ravel()] = True
     freed = np.zeros(n, dtype=bool)
-    t_scale = float(vol_src.mean())
-    f_scale = float(face_share.mean())
+    grow_through = [T] if neighbours is None else list(neighbours)
     for round_ in range(max_rounds):
-        free = _grow(seeds, T, rings * 2 ** round_)
+        free = _grow(seeds, grow_through, 0 if round_ == 0 else rings * 2 ** (round_ - 1))
         info["rounds"] = round_ + 1
         info["free_vertices"] = int(free.sum())
         freed |= free
@@ -117,13 +128,16 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
         Tl, Fl = local[T[tets]], local[faces[tris]]
         t_target = margin * vol_src[tets]
         f_target = margin * face_share[tris]
+        # each element's deficit relative to its own share: a tiny tet of a crushed limb weighs as much
+        # as any other (scaled by the mean share, the penalty ignored them: docs/decisions.md D8)
+        t_sc, f_sc = vol_src[tets], face_share[tris]
         idx = np.flatnonzero(free)
         free_local = local[idx]
         on_sphere = boundary[idx]
         base = U[support]
         m = support.size
 
-        state = {"clear": False}
+        state = {"clear": False, "best": np.inf, "best_it": 0, "best_E": np.inf}
 
         def energy(x):
             Q, norm = retract(x.reshape(-1, 3), on_sphere)
@@ -131,10 +145,11 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
             X[free_local] = Q
             vol, tet_grads, det, face_grads = _element_volumes(X, Tl, Fl)
             state["clear"] = bool((vol >= CLEAR * t_target).all() and (det >= CLEAR * f_target).all())
-            state["positive"] = bool((vol > 0).all() and (det > 0).all())
-            s = np.maximum(0.0, t_target - vol) / t_scale
-            sf = np.maximum(0.0, f_target - det) / f_scale
-            g = _gradient(m, Tl, tet_grads, -2.0 * s / t_scale, Fl, face_grads, -2.0 * sf / f_scale)
+            state["bad"] = int((vol <= 0).sum() + (det <= 0).sum())
+            state["positive"] = state["bad"] == 0
+            s = np.maximum(0.0, t_target - vol) / t_sc
+            sf = np.maximum(0.0, f_target - det) / f_sc
+            g = _gradient(m, Tl, tet_grads, -2.0 * s / t_sc, Fl, face_grads, -2.0 * sf / f_sc)
             return float(s @ s + sf @ sf), pull_back(g[free_local], Q, on_sphere, norm).ravel()
 
         history = []
@@ -148,13 +163,15 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
                 state["since_positive"] = state.get("since_positive", 0) + 1
                 if state["since_positive"] > POSITIVE_ITERATIONS:
                     return True
-            if not last_chance and it >= ROUND_ITERATIONS:
-                return True  # the next round frees a wider region
+            if state["bad"] < state["best"] or E < (1.0 - PROGRESS_GAIN) * state["best_E"]:
+                state["best"], state["best_it"], state["best_E"] = min(state["bad"], state["best"]), it, E
+            if not last_chance:
+                return it - state["best_it"] > PROGRESS_ITERATIONS  # a wider region is next
             history.append(E)
             return bool(len(history) > STALL_ITERATIONS and history[-1] > (1.0 - STALL_GAIN) *
-                        history[-1 - STALL_ITERATIONS] and (state["positive"] or not last_chance))
+                        history[-1 - STALL_ITERATIONS] and (state["positive"] or not persist))
 
-        x, res = preconditioned_lbfgs(energy, U[idx].ravel(), _free_metric(Tl, free_local, m),
+        x, res = preconditioned_lbfgs(energy, U[idx].ravel(), _free_metric(Tl, Fl, free_local, m),
                                       iterations=max_iterations, rel_tolerance=1e-12, callback=stop)
         info["iterations"] += int(res["iterations"])
         P = x.reshape(-1, 3)
@@ -184,14 +201,34 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
     return U, info
 
 
-def _free_metric(Tl, free_local, m):
-    """``v -> K^-1 v`` on the free vertices' flat (3 f,) vectors: ``K`` their block of the tets' graph
-    Laplacian, its diagonal raised by 1 % (definite also where no vertex is fixed)."""
+def untangle_cap_tets(X, T, boundary, faces, vol_src, face_share):
+    """Make every tet whose four corners are on the boundary positive by moving boundary vertices on the sphere.
+
+    ``X`` holds the boundary map in its ``boundary`` rows (the other rows are ignored and returned as
+    they are); the rest as in :func:`untangle_ball_map`, whose penalty runs on those cap tets and the
+    boundary faces, the rings growing through both. Returns ``(X, info)`` (``info`` as there, with
+    ``cap_tets``); tets it leaves inverted are left to :func:`untangle_ball_map` on the whole map.
+    """
+    cap = np.flatnonzero(boundary[T].all(axis=1))
+    if cap.size == 0:
+        return X, {"cap_tets": 0, "inverted_before": 0, "inverted_after": 0}
+    Tc = T[cap]
+    X, info = untangle_ball_map(X, Tc, boundary, faces, vol_src[cap], face_share, neighbours=[Tc, faces],
+                                persist=False)
+    info["cap_tets"] = int(cap.size)
+    log.info("cap tets: %d, %d inverted by the boundary map, %d after %.2f s", cap.size, info["inverted_before"],
+             info["inverted_after"], info["seconds"])
+    return X, info
+
+
+def _free_metric(Tl, Fl, free_local, m):
+    """``v -> K^-1 v`` on the free vertices' flat (3 f,) vectors: ``K`` their block of the graph Laplacian
+    of the tets' and the faces' edges, its diagonal raised by 1 % (definite also where no vertex is fixed)."""
     import scipy.sparse as sp
 
     from ..solvers import cholmod_analyze, resolve_solver
 
-    E = Tl[:, TET_EDGES].reshape(-1, 2)
+    E = np.concatenate([Tl[:, TET_EDGES].reshape(-1, 2), Fl[:, [0, 1]], Fl[:, [1, 2]], Fl[:, [2, 0]]])
     A = sp.coo_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(m, m)).tocsr()
     A = A + A.T
     L = (sp.diags(np.asarray(A.sum(axis=1)).ravel()) - A).tocsr()
@@ -236,12 +273,14 @@ def _gradient(m, T, tet_grads, d_vol, F, face_grads, d_det):
     return g
 
 
-def _grow(seeds, T, rings):
-    """``seeds`` grown by ``rings`` rings of tet neighbours (vertex masks; one pass over the tets a ring)."""
+def _grow(seeds, elements, rings):
+    """``seeds`` grown by ``rings`` rings of neighbours through each array of ``elements`` (vertex masks)."""
     free = seeds.copy()
     for _ in range(rings):
-        touched = free[T].any(axis=1)
-        free[T[touched].ravel()] = True
+        grown = free.copy()
+        for E in elements:
+            grown[E[free[E].any(axis=1)].ravel()] = True
+        free = grown
     return free
 
 
