@@ -74,14 +74,13 @@ FAST_ITERATIONS = (15, 100, 1.0e6)
 #: Gauss-Newton steps of the boundary's equiareal map under the L-BFGS methods, which let the boundary
 #: glide afterwards anyway.
 BOUNDARY_GN_ITERATIONS = 3
-#: A tangle is wide when its untangling had to free more than this share of the vertices: the L-BFGS then
-#: starts from the untangler's rough map.
+#: A tangle is wide when its untangling had to free more than this share of the vertices.
 WIDE_TANGLE_SHARE = 0.1
-#: ... and gets this many times its usual iterations. Measured on fTetWild's solid of bunny_7k (23.3K tets,
-#: 61 % of the vertices on the boundary, 21 % freed by the untangling): D = 0.0292 after the usual 180
-#: iterations, 0.0093 after 500 (Alg. 4.4: 0.0533); on the david, fandisk and max_planck solids (10-45 %
-#: freed) 600 iterations change D by at most 0.0005.
-WIDE_TANGLE_ITERATIONS = 3
+#: After an untangling (of the interior or of the cap tets) ``"refined"``'s L-BFGS phases may run up to this
+#: many times their iterations while their energy keeps falling
+#: (:data:`meshparam.maps.volume_lbfgs.PROGRESS_GAIN`; docs/decisions.md D8): the untangled map is a rough
+#: start (fTetWild's solid of bunny_7k: D = 0.0292 after the usual 180 iterations, 0.0093 after 500).
+EXTEND_ITERATIONS = 3
 #: Where the untangling freed more than this share of the vertices, the barrier descent runs before the
 #: L-BFGS (as where nearly every vertex is on the boundary), and the L-BFGS damps its steps locally at the
 #: tets they would invert instead of only halving them (not where nearly every vertex is on the boundary:
@@ -168,8 +167,8 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
         Cap on the Gauss-Newton steps of ``"newton"``.
     lbfgs_iterations : int, optional
         Cap on the L-BFGS iterations of ``"refined"`` (default :data:`LBFGS_ITERATIONS`) and ``"fast"``
-        (:data:`FAST_ITERATIONS`); ``"refined"`` takes :data:`WIDE_TANGLE_ITERATIONS` times more after a
-        wide untangling (:data:`WIDE_TANGLE_SHARE`).
+        (:data:`FAST_ITERATIONS`); without it ``"refined"`` goes on, after an untangling, up to
+        :data:`EXTEND_ITERATIONS` times more while the energy keeps falling.
     tolerance : float
         ``epsilon`` of Alg. 4.4 on the decrease of the scaled stretch energy (see
         :func:`scaled_stretch_energy`; the solid is scaled to volume 4 pi / 3 first).
@@ -357,14 +356,15 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
             if large_star:
                 its = star_its = lbfgs_iterations if lbfgs_iterations is not None else LARGE_STAR_ITERATIONS
             else:
-                its = lbfgs_iterations if lbfgs_iterations is not None else (
-                    lbfgs_iteration_cap(method, len(T_work)) *
-                    (WIDE_TANGLE_ITERATIONS if wide and method == "refined" else 1))
+                its = lbfgs_iterations if lbfgs_iterations is not None else lbfgs_iteration_cap(method, len(T_work))
                 star_its = int(round(STAR_SHARE * its))
+            rough = tangled or bool(caps and caps["inverted_before"])
+            extend = (EXTEND_ITERATIONS if method == "refined" and rough and not large_star and lbfgs_iterations is None
+                      else 1)
             g, lbfgs_info = refine_ball_lbfgs(g, T_work, fixed, Fb, vol_share, face_share, precond,
                                               iterations=its - star_its, star_iterations=star_its,
                                               local_damping=very_wide and not boundary_bound,
-                                              keep_best=large_star, robust_star=very_wide)
+                                              keep_best=large_star, robust_star=very_wide, extend=extend)
             history.append(scaled_stretch_energy(vs, T_work, g))
             timings["lbfgs"] = time.perf_counter() - t
         left = int(inverted_tet_mask(g, T_work).sum())

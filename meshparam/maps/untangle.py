@@ -171,7 +171,7 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
             return bool(len(history) > STALL_ITERATIONS and history[-1] > (1.0 - STALL_GAIN) *
                         history[-1 - STALL_ITERATIONS] and (state["positive"] or not persist))
 
-        x, res = preconditioned_lbfgs(energy, U[idx].ravel(), _free_metric(Tl, Fl, free_local, m),
+        x, res = preconditioned_lbfgs(energy, U[idx].ravel(), _free_metric(Tl, Fl, free_local, m, t_sc, f_sc),
                                       iterations=max_iterations, rel_tolerance=1e-12, callback=stop)
         info["iterations"] += int(res["iterations"])
         P = x.reshape(-1, 3)
@@ -221,15 +221,18 @@ def untangle_cap_tets(X, T, boundary, faces, vol_src, face_share):
     return X, info
 
 
-def _free_metric(Tl, Fl, free_local, m):
+def _free_metric(Tl, Fl, free_local, m, t_share, f_share):
     """``v -> K^-1 v`` on the free vertices' flat (3 f,) vectors: ``K`` their block of the graph Laplacian
-    of the tets' and the faces' edges, its diagonal raised by 1 % (definite also where no vertex is fixed)."""
+    of the tets' and the faces' edges, each element's edges weighted by ``share^(-2/3)`` (its shares
+    ``t_share``, ``f_share``), the diagonal raised by 1 % (definite also where no vertex is fixed)."""
     import scipy.sparse as sp
 
     from ..solvers import cholmod_analyze, resolve_solver
 
     E = np.concatenate([Tl[:, TET_EDGES].reshape(-1, 2), Fl[:, [0, 1]], Fl[:, [1, 2]], Fl[:, [2, 0]]])
-    A = sp.coo_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(m, m)).tocsr()
+    # each element's edges weighted like its relative penalty's curvature, ~ 1 / h^2 with h = share^(1/3)
+    w = np.concatenate([np.repeat(t_share ** (-2.0 / 3.0), 6), np.tile(f_share ** (-2.0 / 3.0), 3)])
+    A = sp.coo_matrix((w, (E[:, 0], E[:, 1])), shape=(m, m)).tocsr()
     A = A + A.T
     L = (sp.diags(np.asarray(A.sum(axis=1)).ravel()) - A).tocsr()
     K = L[free_local][:, free_local].tocsc()

@@ -386,8 +386,28 @@ STAR_FALLBACK_FORM = "log"
 STAR_FALLBACK_TET_WEIGHT = 0.1
 
 
+#: A phase of :func:`refine_ball_lbfgs` given ``extend > 1`` goes on past its ``iterations`` while its energy
+#: falls by at least :data:`PROGRESS_GAIN` over the last :data:`PROGRESS_WINDOW` iterations
+#: (docs/decisions.md D8).
+PROGRESS_WINDOW = 20
+PROGRESS_GAIN = 0.02
+
+
+def _progress_stop(minimum: int):
+    """``stop(it, E)``: true from iteration ``minimum`` on once ``E`` fell by less than :data:`PROGRESS_GAIN`
+    over the last :data:`PROGRESS_WINDOW` iterations."""
+    history = []
+
+    def stop(it, E):
+        history.append(E)
+        return bool(it >= minimum and len(history) > PROGRESS_WINDOW and
+                    history[-1] > (1.0 - PROGRESS_GAIN) * history[-1 - PROGRESS_WINDOW])
+
+    return stop
+
+
 def _star_phase(x, T, faces, boundary, vol_share, face_share, metric, executor, *, iterations, memory,
-                rel_tolerance, face_weight, damp, keep_best, robust):
+                rel_tolerance, face_weight, damp, keep_best, robust, extend=1):
     """The vertex-star phase of :func:`refine_ball_lbfgs`, with its probe and fallback (:data:`STAR_FORM`)."""
     def energy(form, weight):
         return BarrierVolumeEnergy(T, faces, boundary, vol_share, face_share, face_weight=face_weight,
@@ -398,7 +418,13 @@ def _star_phase(x, T, faces, boundary, vol_share, face_share, metric, executor, 
     best = {}
     probe = {"struggles": False, "D0": star.distortion(x)}
 
+    minimum = iterations
+    iterations = extend * iterations
+    progress = _progress_stop(minimum)
+
     def callback(it, xi, E):
+        if it > 0 and progress(it, E):
+            return True
         d = None
         if keep_best:
             d = star.distortion(xi)
@@ -422,6 +448,7 @@ def _star_phase(x, T, faces, boundary, vol_share, face_share, metric, executor, 
         log.info("star phase: D %.4g -> %.4g in %d iterations; going on in the %r form", probe["D0"], probe["D"],
                  done, STAR_FALLBACK_FORM)
         star = energy(STAR_FALLBACK_FORM, STAR_FALLBACK_TET_WEIGHT)
+        progress = _progress_stop(minimum - done)
         x, more = preconditioned_lbfgs(star, x, metric, iterations=iterations - done, memory=memory,
                                        rel_tolerance=rel_tolerance, damp=damp,
                                        callback=lambda it, xi, E: callback(it + done, xi, E))
@@ -439,7 +466,7 @@ def refine_ball_lbfgs(U: np.ndarray, T: np.ndarray, boundary: np.ndarray, faces:
                       vol_share: np.ndarray, face_share: np.ndarray, precond, *, iterations: int = 40,
                       star_iterations: int = 0, memory: int = 10, rel_tolerance: float = 1e-6,
                       face_weight: float = FACE_WEIGHT, local_damping: bool = False, keep_best: bool = False,
-                      robust_star: bool = False):
+                      robust_star: bool = False, extend: int = 1):
     """Lower the volume distortion of a bijective ball map (module docstring).
 
     Parameters
@@ -472,6 +499,9 @@ def refine_ball_lbfgs(U: np.ndarray, T: np.ndarray, boundary: np.ndarray, faces:
     robust_star : bool
         Run the whole star phase in the :data:`STAR_FALLBACK_FORM` form (no probe): for starts with
         extreme tets, e.g. after a very wide untangling.
+    extend : int
+        Each phase may run up to ``extend`` times its iterations, as long as its energy keeps falling
+        (:data:`PROGRESS_GAIN` over :data:`PROGRESS_WINDOW` iterations).
 
     Returns
     -------
@@ -498,14 +528,16 @@ def refine_ball_lbfgs(U: np.ndarray, T: np.ndarray, boundary: np.ndarray, faces:
                                      executor=executor)
         info = {"iterations": 0, "energy_before": None, "energy_after": None, "stopped": "not run"}
         if iterations > 0:
-            x, info = preconditioned_lbfgs(energy, x, metric, iterations=iterations, memory=memory,
-                                           rel_tolerance=rel_tolerance, damp=damp)
+            progress = _progress_stop(iterations)
+            x, info = preconditioned_lbfgs(energy, x, metric, iterations=extend * iterations, memory=memory,
+                                           rel_tolerance=rel_tolerance, damp=damp,
+                                           callback=lambda it, xi, E: progress(it, E))
         info["evaluations"] = energy.evaluations
         if star_iterations > 0:
             x, info["star"] = _star_phase(x, T, faces, boundary, vol_share, face_share, metric, executor,
                                           iterations=star_iterations, memory=memory, rel_tolerance=rel_tolerance,
                                           face_weight=face_weight, damp=damp, keep_best=keep_best,
-                                          robust=robust_star)
+                                          robust=robust_star, extend=extend)
     X, _ = energy.positions(x)
     info["seconds"] = time.perf_counter() - t0
     log.info("L-BFGS: energy %s -> %s in %d iterations (%d evaluations), star phase %s, %.2f s",
