@@ -34,7 +34,8 @@ WARMUP_CAP = 100
 
 
 def sem_iterations(Vn, F, pattern, dsolver, U, *, source_areas, orientation, max_iterations, tolerance, radius,
-                   stop_on_fold, history, backend=None, stall: float = 0.0):
+                   stop_on_fold, history, backend=None, stall: float = 0.0, checkpoint: float | None = None,
+                   checkpoints=None):
     """The fixed-point iteration (4.10) of Alg. 4.3 from the sphere map ``U``.
 
     Each iteration builds the stretch Laplacian (4.9) of the current image, inverts the
@@ -45,7 +46,9 @@ def sem_iterations(Vn, F, pattern, dsolver, U, *, source_areas, orientation, max
     then damped locally until it folds nothing (:func:`meshparam.maps.area_newton.fold_free_step`)
     and kept if the energy falls, and the warm-up goes on past ``max_iterations`` while the energy
     stays extreme (knight_1k: SD 2.63 -> 0.74 after the refinement). With ``stall`` > 0 the loop
-    also stops once an iteration lowers the excess energy ``E - 1`` by less than that fraction.
+    also stops once an iteration lowers the excess energy ``E - 1`` by less than that fraction. With
+    ``checkpoint`` (a larger fraction) the first iterate that gains less than it is appended to the list
+    ``checkpoints`` as ``(map, iterations)`` (orientation of ``U``) before the loop goes on.
     Returns the map (orientation of ``U``) and the number of accepted iterations.
     """
     s = source_areas
@@ -96,6 +99,9 @@ def sem_iterations(Vn, F, pattern, dsolver, U, *, source_areas, orientation, max
         history.append(E)
         if delta <= tolerance or slow:
             break
+        if checkpoint is not None and delta < checkpoint * (E + delta - 1.0):
+            checkpoints.append((U * flip if parity < 0 else U, accepted))
+            checkpoint = None
     if parity < 0:  # an odd number of inversions: reflect back to the input's side
         U = U * np.array([1.0, 1.0, -1.0])
     return U, accepted
@@ -108,29 +114,40 @@ def area_ratios_sd(Vn: np.ndarray, F: np.ndarray, U: np.ndarray) -> float:
     return float(area_ratios(Vn, F, U).std())
 
 
+#: The published warm-up also keeps its first iterate that gains less than this share of the excess energy
+#: (the stop of the previous release): on some limbs the later iterates end at a higher area-ratio SD after
+#: the repair (falconstatue_52k: 0.236 there, 0.277 at ``warmup_stall`` 0.005; docs/decisions.md D9).
+CHECKPOINT_STALL = 0.1
+
+
 def published_warm_up(Vn, F, pattern, dsolver, U, *, source_areas, orientation, stall, tolerance, radius, history,
                       backend):
     """(4.10) as published from the fold-free map ``U``, folds allowed, then the repair of its folds.
 
     The iteration stops once an iteration lowers the excess stretch energy by less than ``stall``
-    (at most :data:`WARMUP_CAP` times). Returns the repaired map and the iterations, or
-    ``(None, iterations)`` where the repair leaves folds.
+    (at most :data:`WARMUP_CAP` times). Returns a list of ``(map, iterations)``: the repaired last
+    iterate and the repaired iterate of :data:`CHECKPOINT_STALL`, those the repair leaves fold-free.
     """
+    marks = []
     Y, m = sem_iterations(Vn, F, pattern, dsolver, U, source_areas=source_areas, orientation=orientation,
                           max_iterations=WARMUP_CAP, tolerance=tolerance, radius=radius, stop_on_fold=False,
-                          history=history, backend=backend, stall=stall)
-    Y, _ = orient_like_source(Y, F, orientation)
-    Y, repaired = repair_sphere_folds(Vn, F, Y, orientation=orientation)
-    left = folded_faces(Y, F, orientation=orientation).size
-    if left:
-        log.info("%d of the published warm-up's %d folds remain after the repair", left, repaired)
-        return None, m
-    return Y, m
+                          history=history, backend=backend, stall=stall, checkpoint=CHECKPOINT_STALL,
+                          checkpoints=marks)
+    out = []
+    for X, k in [(Y, m)] + marks:
+        X, _ = orient_like_source(X, F, orientation)
+        X, repaired = repair_sphere_folds(Vn, F, X, orientation=orientation)
+        left = folded_faces(X, F, orientation=orientation).size
+        if left:
+            log.info("%d of the published warm-up's %d folds remain after the repair (iterate %d)", left, repaired, k)
+        else:
+            out.append((X, k))
+    return out
 
 
 def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] = "refined",
                                   cem_iterations: int = 2, sem_iterations_max: int = 3, max_iterations: int = 10,
-                                  warmup_stall: float = 0.1,
+                                  warmup_stall: float = 0.005,
                                   area_tolerance: float = 0.008,
                                   tolerance: float = 1e-6, radius: float = 1.2, regularization: float = 1e-2,
                                   repair: bool = True, solver: SolverName = "auto", backend: str = "auto",
@@ -261,15 +278,16 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
 
         def published_path():
             hist = history[:1]
-            Y, m_sem = published_warm_up(Vn, F, pattern, dsolver, start, source_areas=source_areas,
-                                         orientation=orientation, stall=warmup_stall, tolerance=tolerance,
-                                         radius=radius, history=hist, backend=be)
-            if Y is not None:
+            warmed = published_warm_up(Vn, F, pattern, dsolver, start, source_areas=source_areas,
+                                       orientation=orientation, stall=warmup_stall, tolerance=tolerance,
+                                       radius=radius, history=hist, backend=be)
+            for Y, m_sem in warmed:
                 # the refinement lowers the log-area energy; on a few limbs it raises the SD of the ratios,
                 # the figure judged (falconstatue_52k: 0.236 -> 0.313), so its start competes too
-                candidates.append((Y, m_sem, 0, list(hist)))
-                Y, m_gn = refine_equiareal(Y, F, source_areas, pattern, orientation=orientation, history=hist, **gn)
-                candidates.append((Y, m_sem, m_gn, hist))
+                h = list(hist)
+                candidates.append((Y, m_sem, 0, list(h)))
+                Y, m_gn = refine_equiareal(Y, F, source_areas, pattern, orientation=orientation, history=h, **gn)
+                candidates.append((Y, m_sem, m_gn, h))
 
         paths = [published_path, fold_free_path] if n_sem == 0 else [fold_free_path, published_path]
         for run in paths:
