@@ -13,8 +13,9 @@ penalty that is zero exactly when every element has at least a ``margin`` of its
 
 over the vertices near the defects (the rest stay fixed), with boundary vertices parametrised
 radially (``x = p / |p|``) so they stay on the unit sphere, by L-BFGS in the metric of the freed
-vertices' graph Laplacian (:func:`meshparam.maps.volume_lbfgs.preconditioned_lbfgs`). Here ``|tau|`` is a tet's
-share of the ball's volume in the source, ``c_t`` a boundary face's share of it by area, and
+vertices' graph Laplacian, each element's edges weighted by ``share^(-2/3)``
+(:func:`meshparam.maps.volume_lbfgs.preconditioned_lbfgs`). Here ``|tau|`` is a tet's share of the
+ball's volume in the source, ``c_t`` a boundary face's share of it by area, and
 ``det(f(t)) / 6`` the signed volume of the cone from the centre over the face: positive exactly
 when the face is unfolded on the sphere (App. B.1). With every tet positive and every boundary
 face unfolded the map is a bijection onto the inscribed polyhedron (its degree is 1). The first
