@@ -388,9 +388,9 @@ STAR_FALLBACK_TET_WEIGHT = 0.1
 
 #: A phase of :func:`refine_ball_lbfgs` given ``extend > 1`` goes on past its ``iterations`` while its energy
 #: falls by at least :data:`PROGRESS_GAIN` over the last :data:`PROGRESS_WINDOW` iterations
-#: (docs/decisions.md D8).
+#: (docs/decisions.md D8: body_gca90_20k_tet D 0.0205 at 2 %, 0.0100 at 0.5 %).
 PROGRESS_WINDOW = 20
-PROGRESS_GAIN = 0.02
+PROGRESS_GAIN = 0.005
 
 
 def _progress_stop(minimum: int):
