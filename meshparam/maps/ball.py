@@ -79,8 +79,8 @@ WIDE_TANGLE_SHARE = 0.1
 #: After an untangling (of the interior or of the cap tets) ``"refined"``'s L-BFGS phases may run up to this
 #: many times their iterations while their energy keeps falling
 #: (:data:`meshparam.maps.volume_lbfgs.PROGRESS_GAIN`; docs/decisions.md D8): the untangled map is a rough
-#: start (fTetWild's solid of bunny_7k: D = 0.0292 after the usual 180 iterations, 0.0093 after 500).
-EXTEND_ITERATIONS = 3
+#: start (cheburashka_13k_tet: D 0.067 with 3x, 0.0225 with 6x).
+EXTEND_ITERATIONS = 6
 #: Where the untangling freed more than this share of the vertices, the barrier descent runs before the
 #: L-BFGS (as where nearly every vertex is on the boundary), and the L-BFGS damps its steps locally at the
 #: tets they would invert instead of only halving them (not where nearly every vertex is on the boundary:
