@@ -55,13 +55,14 @@ POSITIVE_ITERATIONS = 20
 PROGRESS_ITERATIONS = 60
 PROGRESS_GAIN = 0.05
 #: ... or, in the last round, once the penalty gains less than :data:`STALL_GAIN` over
-#: :data:`STALL_ITERATIONS` iterations with every element positive.
+#: :data:`STALL_ITERATIONS` iterations, positive or not (octopus_16k_tet: 12 of 37112 tets left inverted
+#: after 84 s, where going on until all are positive ran past 300 s; docs/decisions.md D8).
 STALL_ITERATIONS = 200
 STALL_GAIN = 0.01
 
 
 def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: float = MARGIN, rings: int = 1,
-                      max_rounds: int = 7, max_iterations: int = 20_000, neighbours=None, persist: bool = True):
+                      max_rounds: int = 7, max_iterations: int = 20_000, neighbours=None):
     """Remove inverted tets and folded boundary faces of a ball map (module docstring).
 
     Parameters
@@ -83,9 +84,6 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
         up; L-BFGS iterations per round.
     neighbours : sequence of int arrays, optional
         Elements (rows of vertex indices) through which the rings grow; default ``[T]``.
-    persist : bool
-        The last round stops on a stalled penalty only once every element is positive (``True``), or
-        also before (``False``: what is left goes to a later stage).
 
     Returns
     -------
@@ -170,7 +168,7 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
                 return it - state["best_it"] > PROGRESS_ITERATIONS  # a wider region is next
             history.append(E)
             return bool(len(history) > STALL_ITERATIONS and history[-1] > (1.0 - STALL_GAIN) *
-                        history[-1 - STALL_ITERATIONS] and (state["positive"] or not persist))
+                        history[-1 - STALL_ITERATIONS])
 
         x, res = preconditioned_lbfgs(energy, U[idx].ravel(), _free_metric(Tl, Fl, free_local, m, t_sc, f_sc),
                                       iterations=max_iterations, rel_tolerance=1e-12, callback=stop)
@@ -214,8 +212,7 @@ def untangle_cap_tets(X, T, boundary, faces, vol_src, face_share):
     if cap.size == 0:
         return X, {"cap_tets": 0, "inverted_before": 0, "inverted_after": 0}
     Tc = T[cap]
-    X, info = untangle_ball_map(X, Tc, boundary, faces, vol_src[cap], face_share, neighbours=[Tc, faces],
-                                persist=False)
+    X, info = untangle_ball_map(X, Tc, boundary, faces, vol_src[cap], face_share, neighbours=[Tc, faces])
     info["cap_tets"] = int(cap.size)
     log.info("cap tets: %d, %d inverted by the boundary map, %d after %.2f s", cap.size, info["inverted_before"],
              info["inverted_after"], info["seconds"])
