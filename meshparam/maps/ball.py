@@ -244,12 +244,14 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
     X[bverts] = sphere.U
     caps = None
     if method != "paper":
+        # each tet's and boundary face's share of the ball's volume, by source volume and area
+        vol_share = vs * (4.0 * np.pi / 3.0 / vs.sum())
+        share = face_areas(Vn, Fb)
+        face_share = share * (4.0 * np.pi / 3.0 / share.sum())
         # tets with four boundary corners take their volume from the boundary map alone: made positive
         # on the sphere before the interior is placed (docs/decisions.md D8)
         t = time.perf_counter()
-        vs_share = vs * (4.0 * np.pi / 3.0 / vs.sum())
-        fa = face_areas(Vn, Fb)
-        X, caps = untangle_cap_tets(X, T_work, fixed, Fb, vs_share, fa * (4.0 * np.pi / 3.0 / fa.sum()))
+        X, caps = untangle_cap_tets(X, T_work, fixed, Fb, vol_share, face_share)
         timings["cap_tets"] = time.perf_counter() - t
 
     # harmonic extension (step 4)
@@ -307,9 +309,6 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
     gn_solver = "auto" if solver == "amg" else solver
     skip_gn = large or lbfgs
     if method != "paper":
-        share = face_areas(Vn, Fb)
-        vol_share = vs * (4.0 * np.pi / 3.0 / vs.sum())
-        face_share = share * (4.0 * np.pi / 3.0 / share.sum())
         t = time.perf_counter()
         if large:
             log.info("%s: %d vertices: refinement skipped (above %d)", name, n, large_limit)
@@ -325,7 +324,8 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
             wide = untangled["freed_vertices"] > WIDE_TANGLE_SHARE * n and not large
             very_wide = untangled["freed_vertices"] > VERY_WIDE_TANGLE_SHARE * n and not large
             timings["untangle"] = time.perf_counter() - t
-        if (boundary_bound and not large and (tangled or caps["inverted_before"])) or (wide and (not lbfgs or very_wide)):
+        rough = tangled or caps["inverted_before"] > 0  # the map comes out of an untangling
+        if (boundary_bound and not large and rough) or (wide and (not lbfgs or very_wide)):
             # a tangle this wide (limbs with no interior vertex) leaves near-flat tets everywhere, which
             # stall the damped Gauss-Newton steps: a barrier descent first. The L-BFGS needs it only where
             # nearly every vertex is on the boundary (octopus_low_tet, 8 of 452 inside: D = 0.38 with it,
@@ -358,7 +358,6 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
             else:
                 its = lbfgs_iterations if lbfgs_iterations is not None else lbfgs_iteration_cap(method, len(T_work))
                 star_its = int(round(STAR_SHARE * its))
-            rough = tangled or bool(caps and caps["inverted_before"])
             extend = (EXTEND_ITERATIONS if method == "refined" and rough and not large_star and lbfgs_iterations is None
                       else 1)
             g, lbfgs_info = refine_ball_lbfgs(g, T_work, fixed, Fb, vol_share, face_share, precond,

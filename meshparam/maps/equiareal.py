@@ -284,7 +284,7 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
             for Y, m_sem in warmed:
                 # the refinement lowers the log-area energy; on a few limbs it raises the SD of the ratios,
                 # the figure judged (falconstatue_52k: 0.236 -> 0.313), so its start competes too
-                h = list(hist)
+                h = hist[:m_sem + 1]  # the energies up to this iterate
                 candidates.append((Y, m_sem, 0, list(h)))
                 Y, m_gn = refine_equiareal(Y, F, source_areas, pattern, orientation=orientation, history=h, **gn)
                 candidates.append((Y, m_sem, m_gn, h))

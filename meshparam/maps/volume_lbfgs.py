@@ -423,8 +423,6 @@ def _star_phase(x, T, faces, boundary, vol_share, face_share, metric, executor, 
     progress = _progress_stop(minimum)
 
     def callback(it, xi, E):
-        if it > 0 and progress(it, E):
-            return True
         d = None
         if keep_best:
             d = star.distortion(xi)
@@ -436,7 +434,7 @@ def _star_phase(x, T, faces, boundary, vol_share, face_share, metric, executor, 
             if d > (1.0 - STAR_PROBE_GAIN) * probe["D0"]:
                 probe["struggles"] = True
                 return True
-        return False
+        return it > 0 and progress(it, E)  # after the best iterate is recorded
 
     if keep_best:
         callback(0, x, None)
@@ -448,7 +446,7 @@ def _star_phase(x, T, faces, boundary, vol_share, face_share, metric, executor, 
         log.info("star phase: D %.4g -> %.4g in %d iterations; going on in the %r form", probe["D0"], probe["D"],
                  done, STAR_FALLBACK_FORM)
         star = energy(STAR_FALLBACK_FORM, STAR_FALLBACK_TET_WEIGHT)
-        progress = _progress_stop(minimum - done)
+        progress = _progress_stop(minimum)  # the callback counts from the phase's start
         x, more = preconditioned_lbfgs(star, x, metric, iterations=iterations - done, memory=memory,
                                        rel_tolerance=rel_tolerance, damp=damp,
                                        callback=lambda it, xi, E: callback(it + done, xi, E))
