@@ -7,6 +7,10 @@ corners is an error. STL is the one exception: it stores every facet with its ow
 no shared vertices, so exactly coincident corners are merged (in order of first appearance) to rebuild
 the vertex rows.
 
+The text formats are first parsed by :mod:`meshparam.textscan` (NumPy on the file's bytes, about four
+times the file's size); a file it does not parse exactly goes through the token-by-token path,
+whose messages name the offending value.
+
 :func:`write_surface` writes to a temporary file in the target's folder and renames it into place, so
 an output is never half-written.
 """
@@ -18,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import textscan
 from .atomic import write_atomic
 from .errors import MeshParamError, MeshReadError, MeshValidationError
 
@@ -256,6 +261,9 @@ _OBJ_F = re.compile(r"^[ \t]*f(?=[ \t]|$)([^\n]*)", re.MULTILINE)
 
 
 def _read_obj(data: bytes, name: str):
+    fast = _read_obj_fast(data, name)
+    if fast is not None:
+        return fast
     text = _decode(data)
     if "\r" in text:
         text = text.replace("\r\n", "\n").replace("\r", "\n")
@@ -290,6 +298,52 @@ def _read_obj(data: bytes, name: str):
     return V, F
 
 
+def _read_obj_fast(data: bytes, name: str):
+    """The OBJ reader on NumPy (:mod:`meshparam.textscan`); None where the exact path must decide."""
+    if b"\\\n" in data or b"\\\r\n" in data or data.count(b"\r") != data.count(b"\r\n"):
+        return None  # line continuations, old Mac line ends
+    buf = np.frombuffer(data, dtype=np.uint8)
+    starts = textscan.line_starts(buf)
+    head, nxt = starts[:-1], starts[1:]
+    if not len(head):
+        return None
+    c0 = buf[head]
+    if np.isin(c0, (9, 32)).any():  # indented lines
+        return None
+    c1 = buf[np.minimum(head + 1, len(buf) - 1)]
+    keyword = (head + 1 >= nxt) | np.isin(c1, (9, 10, 11, 12, 13, 32))
+    vlines = np.flatnonzero(keyword & (c0 == ord("v")))
+    flines = np.flatnonzero(keyword & (c0 == ord("f")))
+    got = textscan.numbers(buf, head[vlines] + 1, nxt[vlines], np.float64, comment=True)
+    if got is None:
+        return None
+    counts, values = got
+    short = np.flatnonzero(counts < 3)
+    if short.size:
+        k = int(short[0])
+        row = _decode(data[head[vlines[k]] + 1:nxt[vlines[k]]]).partition("#")[0].split()
+        raise MeshReadError(name, f"vertex {k} has fewer than 3 coordinates: {' '.join(row)!r}")
+    if (counts == 3).all():
+        V = values.reshape(-1, 3)
+    else:  # 'v x y z w' or 'v x y z r g b': the position is the first three
+        V = values[(np.cumsum(counts) - counts)[:, None] + np.arange(3)]
+    got = textscan.numbers(buf, head[flines] + 1, nxt[flines], np.int64, comment=True, slash=True)
+    if got is None:
+        return None
+    sizes, F = got
+    _check_polygon_sizes(sizes, name)
+    F = F.reshape(-1, 3)
+    if (F < 0).any():  # relative indices count back from the last vertex defined before the face
+        raw = F.copy()
+        F = np.where(raw < 0, np.searchsorted(vlines, flines)[:, None] + raw, raw - 1)
+        _check_range(F, raw, len(V), name, base=1)
+        return V, F
+    F -= 1  # in place: the file's values are F + 1
+    if F.size and (F.min() < 0 or F.max() >= len(V)):
+        _check_range(F, F + 1, len(V), name, base=1)
+    return V, F
+
+
 def _write_obj(fh, V, F):
     fh.write(b"# written by meshparam\n")
     if len(V):
@@ -304,24 +358,25 @@ def _write_obj(fh, V, F):
 _OFF_HEADER = re.compile(r"^(ST)?(C)?(N)?(4)?(n)?OFF$")
 
 
-def _read_off(data: bytes, name: str):
-    text = _decode(data)
-    raw_lines = text.splitlines()
-    if "#" in text:
-        raw_lines = [ln.partition("#")[0] for ln in raw_lines]
-    lines = [s for s in (ln.strip() for ln in raw_lines) if s]
-    if not lines:
+def _off_header(lines, name: str):
+    """Counts ``(nv, nf)`` and how many of ``lines`` (stripped, comments gone) the header takes.
+
+    ``lines`` may be a lazy sequence; a header spread over more than a few lines is read all the same.
+    """
+    head_at = next((k for k, ln in enumerate(lines) if ln), None)
+    if head_at is None:
         raise MeshValidationError(name, "empty", "the file has no content")
-    head = lines[0].split()
+    first = lines[head_at]
+    head = first.split()
     match = _OFF_HEADER.match(head[0])
     if match:
         if match.group(4) or match.group(5) or "BINARY" in head[1:]:
-            raise MeshReadError(name, f"unsupported OFF variant {lines[0]!r} (only 3-D ascii OFF)")
-        counts, pos = head[1:], 1
+            raise MeshReadError(name, f"unsupported OFF variant {first!r} (only 3-D ascii OFF)")
+        counts, pos = head[1:], head_at + 1
     elif head[0].lstrip("+-").isdigit():
-        counts, pos = [], 0
+        counts, pos = [], head_at
     else:
-        raise MeshReadError(name, f"not an OFF file: first line {lines[0]!r}")
+        raise MeshReadError(name, f"not an OFF file: first line {first!r}")
     while len(counts) < 2 and pos < len(lines):
         counts += lines[pos].split()
         pos += 1
@@ -331,13 +386,30 @@ def _read_off(data: bytes, name: str):
         raise MeshReadError(name, f"cannot read the vertex and face counts from {' '.join(counts)!r}") from None
     if nv < 0 or nf < 0:
         raise MeshReadError(name, f"the header declares {nv} vertices and {nf} faces: counts cannot be negative")
+    return nv, nf, pos
+
+
+def _off_short(name, nv, nf, found_v, found_f):
+    return MeshReadError(
+        name, f"the header declares {nv} vertices and {nf} faces, but the file ends after "
+        f"{found_v} vertex lines and {found_f} face lines"
+    )
+
+
+def _read_off(data: bytes, name: str):
+    fast = _read_off_fast(data, name)
+    if fast is not None:
+        return fast
+    text = _decode(data)
+    raw_lines = text.splitlines()
+    if "#" in text:
+        raw_lines = [ln.partition("#")[0] for ln in raw_lines]
+    lines = [s for s in (ln.strip() for ln in raw_lines) if s]
+    nv, nf, pos = _off_header(lines, name)
     vlines = lines[pos:pos + nv]
     flines = lines[pos + nv:pos + nv + nf]
     if len(vlines) < nv or len(flines) < nf:
-        raise MeshReadError(
-            name, f"the header declares {nv} vertices and {nf} faces, but the file ends after "
-            f"{len(vlines)} vertex lines and {len(flines)} face lines"
-        )
+        raise _off_short(name, nv, nf, len(vlines), len(flines))
     vrows = [ln.split() for ln in vlines]
     short = [k for k, r in enumerate(vrows) if len(r) < 3]
     if short:
@@ -350,6 +422,66 @@ def _read_off(data: bytes, name: str):
     if short:
         raise MeshReadError(name, f"face {short[0]} ({flines[short[0]]!r}) lists fewer than 3 indices")
     raw = _ints([t for r in frows for t in r[1:4]], name, "face index").reshape(-1, 3)
+    _check_range(raw, raw, len(V), name, base=0)
+    return V, raw
+
+
+class _LazyLines:
+    """The stripped, comment-free text of a file's lines, decoded one at a time (for the OFF header)."""
+
+    def __init__(self, data: bytes, starts: np.ndarray):
+        self.data, self.starts = data, starts
+
+    def __len__(self):
+        return len(self.starts) - 1
+
+    def __getitem__(self, k):
+        return _decode(self.data[self.starts[k]:self.starts[k + 1]]).partition("#")[0].strip()
+
+    def __iter__(self):
+        return (self[k] for k in range(len(self)))
+
+
+def _integral(values: np.ndarray):
+    """``values`` as int64 when all are integers below 2**53 (exact in float64), else None."""
+    if values.size and not (np.all(np.abs(values) < 2.0 ** 53) and np.all(values == np.floor(values))):
+        return None
+    return values.astype(np.int64)
+
+
+def _read_off_fast(data: bytes, name: str):
+    """The OFF reader on NumPy (:mod:`meshparam.textscan`); None where the exact path must decide."""
+    if data.count(b"\r") != data.count(b"\r\n"):
+        return None
+    buf = np.frombuffer(data, dtype=np.uint8)
+    starts = textscan.line_starts(buf)
+    lines = _LazyLines(data, starts)
+    nv, nf, pos = _off_header(lines, name)  # a missing or bad header is the same error on both paths
+    got = textscan.numbers(buf, starts[pos:-1], starts[pos + 1:], np.float64, comment=True)
+    if got is None:
+        return None
+    counts, values = got
+    offset = np.cumsum(counts) - counts
+    content = np.flatnonzero(counts > 0)
+    if len(content) < nv + nf:
+        raise _off_short(name, nv, nf, min(nv, len(content)), max(0, len(content) - nv))
+    vl, fl = content[:nv], content[nv:nv + nf]
+    short = np.flatnonzero(counts[vl] < 3)
+    if short.size:
+        k = int(short[0])
+        raise MeshReadError(name, f"vertex {k} ({lines[pos + vl[k]]!r}) has fewer than 3 coordinates")
+    V = values[offset[vl][:, None] + np.arange(3)]
+    sizes = _integral(values[offset[fl]])
+    if sizes is None:
+        return None
+    _check_polygon_sizes(sizes, name)
+    short = np.flatnonzero(counts[fl] < 4)
+    if short.size:
+        k = int(short[0])
+        raise MeshReadError(name, f"face {k} ({lines[pos + fl[k]]!r}) lists fewer than 3 indices")
+    raw = _integral(values[offset[fl][:, None] + np.arange(1, 4)])
+    if raw is None:
+        return None
     _check_range(raw, raw, len(V), name, base=0)
     return V, raw
 
@@ -422,7 +554,7 @@ def _ply_ascii_element(tokens, pos, count, props, name, elem):
         arr = _floats(block, name, elem).reshape(count, k)
         return {p[0]: arr[:, j] for j, p in enumerate(props)}, pos + count * k
     # a single list of constant length 3 is the common face layout: check, then slice
-    if len(props) == 1 and tokens[pos:pos + 4 * count:4] == ["3"] * count:
+    if len(props) == 1 and _all_three(tokens[pos:pos + 4 * count:4], count):
         block = tokens[pos:pos + 4 * count]
         if len(block) == 4 * count:
             arr = _floats(block, name, elem).reshape(count, 4)
@@ -443,6 +575,23 @@ def _ply_ascii_element(tokens, pos, count, props, name, elem):
     except (IndexError, ValueError, OverflowError):
         raise MeshReadError(name, f"cannot parse PLY element {elem!r} near token {pos}") from None
     return out, pos
+
+
+def _all_three(sizes, count: int) -> bool:
+    """Whether ``count`` list sizes (strings of the token path, or parsed numbers) are all 3."""
+    if isinstance(sizes, np.ndarray):
+        return len(sizes) == count and bool(np.all(sizes == 3))
+    return sizes == ["3"] * count
+
+
+def _ply_ascii_numbers(data: bytes, pos: int):
+    """The numbers of an ascii PLY body, parsed line by line on NumPy; None where tokens must decide."""
+    buf = np.frombuffer(data, dtype=np.uint8)[pos:]
+    if not len(buf):
+        return None
+    starts = textscan.line_starts(buf)
+    got = textscan.numbers(buf, starts[:-1], starts[1:], np.float64)
+    return None if got is None else got[1]
 
 
 def _check_ply_count(count: int, least: int, available: int, unit: str, name: str, elem: str) -> None:
@@ -490,7 +639,11 @@ def _ply_binary_element(data, pos, count, props, name, elem, endian):
 def _read_ply(data: bytes, name: str):
     fmt, elements, pos = _ply_header(data, name)
     endian = "<" if fmt == "binary_little_endian" else ">"
-    tokens = _decode(data[pos:]).split() if fmt == "ascii" else None
+    tokens = None
+    if fmt == "ascii":
+        tokens = _ply_ascii_numbers(data, pos)
+        if tokens is None:
+            tokens = _decode(data[pos:]).split()
     if tokens is not None:
         pos = 0
     found = {}
@@ -555,20 +708,37 @@ def _read_stl(data: bytes, name: str):
         binary = False
     if binary:
         corners = np.frombuffer(data, dtype=_STL_FACET, count=count, offset=84)["corners"]
-        P = corners.reshape(-1, 3).astype(np.float64)
+        P = corners.reshape(-1, 3)  # float32: merged before the unique rows become float64
     elif data.lstrip()[:5].lower() == b"solid":
-        vertices = _STL_VERTEX.findall(data)
-        n_facets = len(_STL_FACETS.findall(data))
-        if len(vertices) != 3 * n_facets:
-            raise MeshValidationError(
-                name, "non_triangle_faces",
-                f"{n_facets} facets hold {len(vertices)} vertices, expected 3 per facet",
-            )
-        P = _floats([[t.decode("ascii", "replace") for t in v] for v in vertices], name, "vertex")
+        P = _stl_ascii_fast(data, name)
+        if P is None:
+            vertices = _STL_VERTEX.findall(data)
+            _check_stl_facets(len(_STL_FACETS.findall(data)), len(vertices), name)
+            P = _floats([[t.decode("ascii", "replace") for t in v] for v in vertices], name, "vertex")
         P = P.reshape(-1, 3)
     else:
         raise MeshReadError(name, f"not an STL file: {len(data)} bytes, neither ascii 'solid' nor binary")
     return _merge_coincident(P)
+
+
+def _check_stl_facets(n_facets: int, n_vertices: int, name: str) -> None:
+    if n_vertices != 3 * n_facets:
+        raise MeshValidationError(
+            name, "non_triangle_faces", f"{n_facets} facets hold {n_vertices} vertices, expected 3 per facet",
+        )
+
+
+def _stl_ascii_fast(data: bytes, name: str):
+    """The corners of an ascii STL on NumPy (:mod:`meshparam.textscan`); None where regexes must decide."""
+    buf = np.frombuffer(data, dtype=np.uint8)
+    starts = textscan.line_starts(buf)
+    at = textscan.keyword_at(buf, starts, b"vertex")
+    _check_stl_facets(len(textscan.keyword_at(buf, starts, b"facet")), len(at), name)
+    ends = starts[np.searchsorted(starts, at, side="right")]
+    got = textscan.numbers(buf, at + 6, ends, np.float64)
+    if got is None or np.any(got[0] != 3):
+        return None
+    return got[1]
 
 
 def _merge_coincident(P: np.ndarray):
@@ -576,11 +746,17 @@ def _merge_coincident(P: np.ndarray):
     if len(P) == 0:
         return P.reshape(0, 3), np.zeros((0, 3), dtype=np.int64)
     P = P + 0.0  # -0.0 -> 0.0, so both signs of zero merge
-    _, first, inverse = np.unique(P, axis=0, return_index=True, return_inverse=True)
-    order = np.argsort(first, kind="stable")
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    return P[first[order]], rank[inverse.ravel()].reshape(-1, 3)
+    order = np.lexsort((P[:, 2], P[:, 1], P[:, 0]))  # stable: equal rows keep their file order
+    S = P[order]
+    new = np.ones(len(P), dtype=bool)
+    new[1:] = np.any(S[1:] != S[:-1], axis=1)
+    group = np.cumsum(new) - 1  # index of each sorted row's group
+    first = order[new]  # first appearance of every group
+    rank = np.empty(len(first), dtype=np.int64)
+    rank[np.argsort(first, kind="stable")] = np.arange(len(first))
+    inverse = np.empty(len(P), dtype=np.int64)
+    inverse[order] = rank[group]
+    return P[np.sort(first)].astype(np.float64), inverse.reshape(-1, 3)
 
 
 def _write_stl(fh, V, F):

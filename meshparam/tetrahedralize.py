@@ -59,6 +59,9 @@ INSTALL_HINT = "pip install pytetwild"
 
 _import_lock = threading.Lock()
 
+#: The module that runs fTetWild in its own process.
+_CHILD_MODULE = "meshparam._ftetwild_child"
+
 
 def import_pytetwild():
     """The ``pytetwild`` module, imported now; raises :class:`BackendUnavailableError` if unusable.
@@ -147,7 +150,8 @@ def tetrahedralize(V, F, *, edge_length: float | None = None,
     MeshValidationError
         The solid fTetWild returned is not one solid with one closed genus-0 boundary (e.g. a part
         thinner than the edge length vanished or split off); the message names the defect and
-        suggests a smaller edge length.
+        suggests a smaller edge length. ``tetrahedralization_failed``: fTetWild crashed or failed
+        (its child process ended by a signal or with an error; named in the message).
 
     Notes
     -----
@@ -155,8 +159,9 @@ def tetrahedralize(V, F, *, edge_length: float | None = None,
     correspond to the input's, and the result differs from run to run (fTetWild is multi-threaded).
     fTetWild's tets come out negatively oriented unless ``vtk_ordering=True``; this function asks
     for VTK ordering and also orients every tet by its signed volume, whatever the version does.
-    fTetWild runs in a temporary working directory (it writes ``__tracked_surface.stl`` into the
-    current one). Unreferenced vertices are dropped, and so are detached pieces holding at most
+    fTetWild runs in a child process with a temporary working directory (it writes
+    ``__tracked_surface.stl`` into the current one, and it can crash on spiked or self-intersecting
+    surfaces: ``tetrahedralization_failed`` then). Unreferenced vertices are dropped, and so are detached pieces holding at most
     :data:`MAX_DROPPED_VOLUME_FRACTION` of the volume (with a logged warning); the result is then
     checked by :func:`meshparam.tetvalidation.validate_tet_mesh`. Progress: one INFO log record at
     the start and one at the end (the command line prints them).
@@ -193,17 +198,14 @@ def tetrahedralize(V, F, *, edge_length: float | None = None,
     if max_faces is not None and (isinstance(max_faces, bool) or int(max_faces) != max_faces or max_faces < 4):
         raise MeshParamError(f"tetrahedralize: max_faces must be None or an integer of at least 4, got {max_faces!r}")
 
-    pytetwild = import_pytetwild()
+    import_pytetwild()  # BackendUnavailableError before any work; fTetWild itself runs in a child process
     if max_faces is not None and len(F) > max_faces:
         V, F = _decimate(V, F, int(max_faces), name)
     target = edge_length if edge_length is not None else fraction * diag
     log.info("tetrahedralizing %s (%d vertices, %d faces) with fTetWild: edge length %.4g (%.3g of the "
              "bounding-box diagonal), envelope %.3g ...", name, len(V), len(F), target, target / diag, epsilon)
     t = time.perf_counter()
-    with _scratch_working_directory():
-        Vt, Tt = pytetwild.tetrahedralize(V, F.astype(np.int32), edge_length_fac=min(fraction, 1.0),
-                                          edge_length_abs=edge_length, epsilon=epsilon, vtk_ordering=True,
-                                          quiet=True)
+    Vt, Tt = _run_ftetwild(V, F, min(fraction, 1.0), edge_length, epsilon, name, target)
     seconds = time.perf_counter() - t
     Vt = np.ascontiguousarray(Vt, dtype=np.float64).reshape(-1, 3)
     Tt = np.ascontiguousarray(Tt, dtype=np.int64).reshape(-1, 4)
@@ -235,34 +237,40 @@ def tetrahedralize(V, F, *, edge_length: float | None = None,
     return Vt, np.ascontiguousarray(info.T, dtype=np.int64)
 
 
-class _scratch_working_directory:
-    """Run the block in a fresh temporary working directory, removed afterwards.
+def _run_ftetwild(V, F, fraction, edge_length, epsilon, name, target):
+    """fTetWild's ``(V, T)`` for the surface, computed in a child process (see :mod:`._ftetwild_child`).
 
-    fTetWild writes ``__tracked_surface.stl`` (and at verbose log levels more files) into the working
-    directory; they must not litter the caller's folder or overwrite a file of that name. The working
-    directory is process-wide: the change is serialised by a lock and undone on exit.
+    A crash of fTetWild (a signal, an abort) or any failure in the child is a
+    :class:`MeshValidationError` (``tetrahedralization_failed``) naming the surface, the options and how
+    the child ended, never the end of the caller's process.
     """
+    import signal
+    import subprocess
 
-    _lock = threading.Lock()
-
-    def __enter__(self):
-        self._lock.acquire()
+    package_root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (package_root, env.get("PYTHONPATH")) if p)
+    with tempfile.TemporaryDirectory(prefix="meshparam-ftetwild-") as folder:
+        np.savez(os.path.join(folder, "input.npz"), V=V, F=F, fraction=fraction, epsilon=epsilon,
+                 edge_length=np.array([] if edge_length is None else [edge_length], dtype=np.float64))
+        proc = subprocess.run([sys.executable, "-m", _CHILD_MODULE, folder], cwd=folder, env=env,
+                              stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        result = os.path.join(folder, "output.npz")
+        if proc.returncode == 0 and os.path.exists(result):
+            with np.load(result) as data:
+                return data["V"], data["T"]
+    if proc.returncode < 0:
         try:
-            self._old = os.getcwd()
-            self._tmp = tempfile.TemporaryDirectory(prefix="meshparam-ftetwild-")
-            os.chdir(self._tmp.name)
-        except BaseException:
-            self._lock.release()
-            raise
-        return self
-
-    def __exit__(self, *exc):
-        try:
-            os.chdir(self._old)
-            self._tmp.cleanup()
-        finally:
-            self._lock.release()
-        return False
+            how = f"crashed ({signal.Signals(-proc.returncode).name})"
+        except ValueError:
+            how = f"crashed (signal {-proc.returncode})"
+    else:
+        said = " ".join(proc.stderr.decode("utf-8", "replace").split()[-40:])
+        how = f"failed (exit {proc.returncode}{': ' + said if said else ''})"
+    raise MeshValidationError(
+        f"{name} (tetrahedralizing)", "tetrahedralization_failed",
+        f"fTetWild {how} at edge length {target:.4g}, envelope {epsilon:g}; spikes or self-intersections can do "
+        "this: repair the surface or try another edge length or envelope")
 
 
 def _decimate(V: np.ndarray, F: np.ndarray, max_faces: int, name: str):

@@ -126,9 +126,12 @@ class Outcome:
                 f"{self.error.strip()} {'; '.join(self.problems)}")
 
 
-def run_mutant(source: Source, index: int, folder: Path, *, seed: int = SEED, options=()) -> Outcome:
-    """Write mutant ``index`` into ``folder``, run ``meshparam sphere`` or ``ball`` (with ``options``) on it,
-    check the result."""
+def run_mutant(source: Source, index: int, folder: Path, *, seed: int = SEED, options=(), job=None) -> Outcome:
+    """Write mutant ``index`` into ``folder``, run ``meshparam JOB`` (with ``options``) on it, check the result.
+
+    ``job`` is ``sphere`` for a surface and ``ball`` for a tet mesh unless given: ``ball`` on a surface
+    tetrahedralizes it first (fTetWild) and writes the solid beside the map.
+    """
     from meshparam.cli import main
 
     data, recipe = mutate(source, index, seed=seed)
@@ -139,26 +142,32 @@ def run_mutant(source: Source, index: int, folder: Path, *, seed: int = SEED, op
     outdir = folder / "out"
     outdir.mkdir()
     surface = source.path.suffix.lower() in (".obj", ".off", ".ply", ".stl")
-    out = outdir / ("sphere.ply" if surface else "ball.mesh")
-    argv = ["sphere" if surface else "ball", str(src), str(out), "-q", *options]
+    job = job or ("sphere" if surface else "ball")
+    out = outdir / ("sphere.ply" if job == "sphere" else "ball.mesh")
+    argv = [job, str(src), str(out), "-q", *options]
     err = io.StringIO()
     t = time.perf_counter()
     with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
         code = main(argv)
     seconds = time.perf_counter() - t
-    problems = check(code, src, out, err.getvalue(), surface=surface)
+    solid = out.with_name(out.stem + "_solid" + out.suffix) if surface and job == "ball" else None
+    problems = check(code, src, out, err.getvalue(), surface=surface and job == "sphere", solid=solid)
     for old in outdir.iterdir():
         old.unlink()
     outdir.rmdir()
     return Outcome(source.path.name, seed, index, recipe, code, seconds, err.getvalue(), problems)
 
 
-def check(code: int, src: Path, out: Path, err: str, *, surface: bool) -> list[str]:
-    """The contract violations of one run (an empty list when it kept the contract)."""
+def check(code: int, src: Path, out: Path, err: str, *, surface: bool, solid: Path | None = None) -> list[str]:
+    """The contract violations of one run (an empty list when it kept the contract).
+
+    ``solid``: the tetrahedralized surface that ``ball`` writes beside ``out`` for a surface input; the
+    map is then checked against it.
+    """
     problems = []
     if code not in (0, 2, 3, 4):
         return [f"exit code {code}"]
-    left = sorted(p.name for p in out.parent.iterdir() if p != out)
+    left = sorted(p.name for p in out.parent.iterdir() if p != out and not (code == 0 and p == solid))
     if left:
         problems.append(f"left behind: {left}")
     if code != 0:
@@ -175,7 +184,9 @@ def check(code: int, src: Path, out: Path, err: str, *, surface: bool) -> list[s
     if not out.exists():
         return ["exit 0 without an output"]
     try:
-        problems += _check_sphere(src, out) if surface else _check_ball(src, out)
+        if solid is not None and not solid.exists():
+            return ["exit 0 without the tetrahedralized solid"]
+        problems += _check_sphere(src, out) if surface else _check_ball(solid or src, out)
     except Exception as exc:  # noqa: BLE001 - a contract failure, reported with its reason
         problems.append(f"the output could not be checked: {type(exc).__name__}: {exc}")
     return problems
@@ -225,13 +236,13 @@ def _check_ball(src: Path, out: Path) -> list[str]:
     return problems
 
 
-def campaign(paths, counts, folder: Path, *, seed: int = SEED, options=()) -> list[Outcome]:
+def campaign(paths, counts, folder: Path, *, seed: int = SEED, options=(), job=None) -> list[Outcome]:
     """Run ``counts[k]`` mutants of ``paths[k]`` each (in ``folder``, emptied as it goes)."""
     folder.mkdir(parents=True, exist_ok=True)
     outcomes = []
     for path, count in zip(paths, counts):
         source = Source.load(path)
-        outcomes += [run_mutant(source, i, folder, seed=seed, options=options) for i in range(count)]
+        outcomes += [run_mutant(source, i, folder, seed=seed, options=options, job=job) for i in range(count)]
     return outcomes
 
 

@@ -228,6 +228,25 @@ def test_tetrahedralize_function_orients_and_compacts(tmp_path, monkeypatch):
     assert np.linalg.norm(Vt, axis=1).max() < 1.0 + 2e-3 * np.sqrt(12)  # inside the envelope
 
 
+@needs_pytetwild
+@pytest.mark.parametrize("death", ["os.kill(os.getpid(), signal.SIGSEGV)", "sys.exit(7)"])
+def test_a_crash_of_ftetwild_is_a_named_rejection(tmp_path, monkeypatch, capsys, ico_obj, death):
+    """fTetWild segfaults on some spiked surfaces (a fuzz mutant of bumpy_sphere_2k): it runs in a child
+    process, so the caller gets exit 3 naming the surface and how fTetWild ended, and nothing is written."""
+    import meshparam.tetrahedralize as mt
+
+    (tmp_path / "crashing_child.py").write_text(f"import os, signal, sys\n{death}\n")
+    monkeypatch.setenv("PYTHONPATH", str(tmp_path))
+    monkeypatch.setattr(mt, "_CHILD_MODULE", "crashing_child")
+    out = tmp_path / "out" / "ball.mesh"
+    out.parent.mkdir()
+    assert main(["ball", str(ico_obj), str(out), "-q"]) == 3
+    err = capsys.readouterr().err
+    assert "tetrahedralization_failed" in err and ico_obj.name in err
+    assert ("SIGSEGV" in err) if "SIG" in death else ("exit 7" in err)
+    assert list(out.parent.iterdir()) == []
+
+
 def test_tetrahedralize_rejects_bad_options():
     from meshparam.errors import MeshParamError
     from meshparam.tetrahedralize import tetrahedralize

@@ -45,11 +45,11 @@ def _binary_file(name, tmp_path):
     return path
 
 
-def _campaign(name, count, tmp_path):
+def _campaign(name, count, tmp_path, *, job=None, options=()):
     path = FILES[name] if name in FILES else _binary_file(name, tmp_path)
     if not path.exists():
         pytest.skip(f"dev mesh {path} not available")
-    outcomes = campaign([path], [count], tmp_path / "work")
+    outcomes = campaign([path], [count], tmp_path / "work", job=job, options=options)
     bad, known = failures(outcomes)
     slowest = max(outcomes, key=lambda o: o.seconds)
     print(f"\n{name}: {len(outcomes)} mutants in {sum(o.seconds for o in outcomes):.1f} s, {histogram(outcomes)}; "
@@ -94,3 +94,19 @@ def test_mutants_are_reproducible_from_their_recipe_seed():
 @pytest.mark.parametrize("name", list(BINARY_COUNTS))
 def test_binary_mutants_keep_the_contract(name, tmp_path):
     _campaign(name, BINARY_COUNTS[name], tmp_path)
+
+
+#: ``ball`` on a surface: the mutant is tetrahedralized (fTetWild, 3-5 s when it stays valid) and mapped.
+#: Coarse tets keep each valid mutant to a few seconds; the contract is checked against the written solid.
+BALL_OF_SURFACE = ("--edge-length-fraction", "0.1", "--epsilon", "0.005")
+
+
+def test_surface_mutants_through_ball_keep_the_contract(tmp_path):
+    outcomes = _campaign("bumpy_sphere_2k.off", 40, tmp_path, job="ball", options=BALL_OF_SURFACE)
+    assert any(o.code == 0 for o in outcomes) and any(o.code == 3 for o in outcomes)
+
+
+@pytest.mark.fuzz
+@pytest.mark.parametrize("name", ["bumpy_sphere_2k.off", "spot.obj"])
+def test_more_surface_mutants_through_ball_keep_the_contract(name, tmp_path):
+    _campaign(name, 150, tmp_path, job="ball", options=BALL_OF_SURFACE)

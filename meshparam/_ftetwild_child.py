@@ -1,0 +1,34 @@
+"""Runs fTetWild in a process of its own (``python -m meshparam._ftetwild_child FOLDER``).
+
+fTetWild can crash (a segmentation fault on some self-intersecting or spiked surfaces) where a Python
+exception cannot catch it; run apart, such a crash ends this process only, and
+:func:`meshparam.tetrahedralize.tetrahedralize` reports it as a rejected input. FOLDER holds
+``input.npz`` (V, F, the options) and receives ``output.npz`` (V, T); it is also the working directory,
+where fTetWild writes its ``__tracked_surface.stl``.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def main(folder: str) -> int:
+    from meshparam.tetrahedralize import import_pytetwild
+
+    folder = Path(folder)
+    with np.load(folder / "input.npz") as data:
+        V, F = data["V"], data["F"]
+        fraction, epsilon = float(data["fraction"]), float(data["epsilon"])
+        edge_length = float(data["edge_length"][0]) if data["edge_length"].size else None
+    pytetwild = import_pytetwild()
+    Vt, Tt = pytetwild.tetrahedralize(V, F.astype(np.int32), edge_length_fac=fraction, edge_length_abs=edge_length,
+                                      epsilon=epsilon, vtk_ordering=True, quiet=True)
+    np.savez(folder / "output.partial.npz", V=np.asarray(Vt, dtype=np.float64), T=np.asarray(Tt, dtype=np.int64))
+    (folder / "output.partial.npz").replace(folder / "output.npz")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1]))
