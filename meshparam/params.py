@@ -151,7 +151,7 @@ SPECS: dict[str, dict[str, Option]] = {
         "max_iterations": _int(1, MAX_ITERATIONS), "area_tolerance": Option("float", Range(0, None)),
         "tolerance": Option("float", _POSITIVE), "radius": Option("float", _POSITIVE),
         "regularization": Option("float", Range(0, None)), "warmup_stall": Option("float", Range(0, 1)),
-        "repair": _BOOL, "solver": _SURFACE_SOLVER, "return_result": _BOOL, **_COMMON},
+        "repair": _BOOL, "descent": _BOOL, "solver": _SURFACE_SOLVER, "return_result": _BOOL, **_COMMON},
     "ball_volume_preserving_map": {
         "method": _BALL_METHOD, "max_iterations": _int(0, MAX_ITERATIONS, optional=True),
         "tolerance": Option("float", _POSITIVE),

@@ -457,15 +457,15 @@ def test_shipped_tetrahedralize_then_ball_map(tmp_path, monkeypatch):
     Vf, Tf = read_tet_mesh(need(SPOT_TET))
     calls = []
 
-    def fixed_tets(V, F, **options):
-        calls.append(options)
+    def fixed_tets(V, F, fraction, edge_length, epsilon, name, target):  # fTetWild's child process
+        calls.append({"fraction": fraction, "edge_length": edge_length, "epsilon": epsilon})
         return Vf.copy(), Tf.astype(np.int32)
 
-    monkeypatch.setattr(tetrahedralize_module, "import_pytetwild",
-                        lambda: types.SimpleNamespace(tetrahedralize=fixed_tets, __version__="fixed"))
+    monkeypatch.setattr(tetrahedralize_module, "import_pytetwild", lambda: types.SimpleNamespace(__version__="fixed"))
+    monkeypatch.setattr(tetrahedralize_module, "_run_ftetwild", fixed_tets)
     reports = filters.run_pipeline("tetrahedralize_then_ball_map", need(SPOT), tmp_path, overrides=COARSE)
     assert reports[0]["params"]["edge_length"] == "10%" and len(calls) == 1
-    assert calls[0]["edge_length_fac"] == pytest.approx(0.1) and calls[0]["vtk_ordering"]
+    assert calls[0]["fraction"] == pytest.approx(0.1) and calls[0]["edge_length"] is None
     Vs, Ts = read_tet_mesh(tmp_path / "solid.mesh")
     np.testing.assert_array_equal(Vs, Vf)
     np.testing.assert_array_equal(Ts, Tf)

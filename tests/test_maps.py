@@ -46,8 +46,10 @@ def test_ellipsoid_converges_under_refinement():
     # a smooth ellipsoid has an exact conformal and an exact equiareal sphere map: the
     # discrete distortion must shrink as the mesh is refined
     c3, c4 = (mp.spherical_conformal_map(*_ellipsoid(level=lv), return_result=True).metrics for lv in (3, 4))
+    # the Gauss-Newton refinement alone: the barrier descent after it (which area_tolerance=0 lets run)
+    # goes on past the discretisation error at either level
     e3, e4 = (mp.spherical_area_preserving_map(*_ellipsoid(level=lv), area_tolerance=0.0, max_iterations=8,
-                                               return_result=True).metrics for lv in (3, 4))
+                                               descent=False, return_result=True).metrics for lv in (3, 4))
     assert c4["angle_distortion_mean_deg"] < 0.6 * c3["angle_distortion_mean_deg"]
     assert c4["angle_distortion_mean_deg"] < 0.7
     assert e4["area_ratio_sd"] < 0.6 * e3["area_ratio_sd"] and e4["area_ratio_sd"] < 2e-3

@@ -233,7 +233,10 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
     # inverted tets whose untangling takes 16 s)
     boundary_kw = {"max_iterations": BOUNDARY_GN_ITERATIONS} if (
         method in ("refined", "fast") and boundary_method == "refined" and bverts.size < 0.5 * n) else {}
+    # without the SEM's barrier L-BFGS stage: its boundaries raised D on every corpus solid (slug 0.0055 ->
+    # 0.087, cat 0.0031 -> 0.0093) and left the octopus more tets inverted (docs/decisions.md D10)
     sphere = spherical_area_preserving_map(Vn[bverts], Fb_local, method=boundary_method, **boundary_kw,
+                                           descent=False,
                                            solver="auto" if solver == "amg" else solver,
                                            backend=backend, validate=False, name=f"{name} (boundary)",
                                            return_result=True)

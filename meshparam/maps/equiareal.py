@@ -12,6 +12,7 @@ from ..geometry import face_areas
 from ..laplacian import stretch_corner_weights
 from ..params import check_options
 from ..solvers import SolverName
+from .area_lbfgs import refine_area_lbfgs
 from .area_newton import fold_free_step, log_area_energy, normalized_stretch_energy, refine_equiareal
 from .gauss_newton import vertex_element_incidence
 from .common import (check_finite, check_sphere_image, orient_like_source, pick_backend, prepare_surface,
@@ -119,6 +120,10 @@ def area_ratios_sd(Vn: np.ndarray, F: np.ndarray, U: np.ndarray) -> float:
 #: the repair (falconstatue_52k: 0.236 there, 0.277 at ``warmup_stall`` 0.005; docs/decisions.md D9).
 CHECKPOINT_STALL = 0.1
 
+#: The refined map goes on with the barrier L-BFGS of :mod:`meshparam.maps.area_lbfgs` where its best
+#: candidate's area-ratio SD stays above this many times ``area_tolerance`` (docs/decisions.md D10).
+DESCENT_START = 2.0
+
 
 def published_warm_up(Vn, F, pattern, dsolver, U, *, source_areas, orientation, stall, tolerance, radius, history,
                       backend):
@@ -150,8 +155,8 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
                                   warmup_stall: float = 0.005,
                                   area_tolerance: float = 0.008,
                                   tolerance: float = 1e-6, radius: float = 1.2, regularization: float = 1e-2,
-                                  repair: bool = True, solver: SolverName = "auto", backend: str = "auto",
-                                  validate: bool = True,
+                                  repair: bool = True, descent: bool = True, solver: SolverName = "auto",
+                                  backend: str = "auto", validate: bool = True,
                                   name: str = "mesh", return_result: bool = False):
     """Spherical equiareal map of a genus-0 closed triangle mesh (SEM, Alg. 4.3, refined).
 
@@ -170,7 +175,9 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
         ``area_tolerance`` (starts far from equiareal: limbs, blades, area ratios of 1e-20, where its
         local fold-free steps cannot expand whole limbs), the same refinement again from
         :func:`published_warm_up` (the published iteration's global steps, their folds repaired), and
-        the map of lower area-ratio SD is kept.
+        the map of lower area-ratio SD is kept. Where that SD is still above
+        ``DESCENT_START * area_tolerance``, the barrier L-BFGS of :mod:`meshparam.maps.area_lbfgs` on
+        the area ratios themselves, until it stops making progress.
     cem_iterations : int
         Iterations of (4.4) for the conformal start of ``"refined"`` (it only has to be
         fold-free and smooth; ``"paper"`` uses 5 as in the paper).
@@ -190,6 +197,9 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
         ``r`` of Alg. 4.3 (1.2 in the paper).
     regularization : float
         Smoothing weight of the Gauss-Newton step.
+    descent : bool
+        ``"refined"`` only: whether the barrier L-BFGS stage may run (the ball map turns it off for a
+        boundary that glides afterwards anyway).
     repair, solver, backend, validate, name, return_result
         As in :func:`meshparam.spherical_conformal_map`. With ``method="paper"`` folds that
         the repair cannot remove are reported (a warning, and ``metrics["folded_faces"]``)
@@ -224,6 +234,7 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
     repaired = 0
     source_areas = face_areas(Vn, F)
     history = [normalized_stretch_energy(U, F, source_areas)]
+    n_descent = 0
     t = time.perf_counter()
     if method == "paper":
         U, n_sem = sem_iterations(Vn, F, pattern, dsolver, U, source_areas=source_areas, orientation=orientation,
@@ -297,6 +308,15 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
         U, n_sem, n_gn, hist = min(candidates, key=lambda c: area_ratios_sd(Vn, F, c[0]))
         history[:] = hist
         timings["gauss_newton"] = time.perf_counter() - t
+        sd = area_ratios_sd(Vn, F, U)
+        if descent and sd > DESCENT_START * area_tolerance:
+            # still far from equiareal (crushed limbs): the barrier L-BFGS on the ratios themselves
+            t = time.perf_counter()
+            X, n_descent = refine_area_lbfgs(U, F, source_areas, orientation=orientation, tolerance=area_tolerance)
+            if area_ratios_sd(Vn, F, X) < sd:
+                U = X
+                history.append(normalized_stretch_energy(U, F, source_areas))
+            timings["area_descent"] = time.perf_counter() - t
     check_finite(U, "SEM")
     U, flipped = orient_like_source(U, F, orientation)
     if repair and folded_faces(U, F, orientation=orientation).size:
@@ -319,9 +339,9 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
         return U
     from ..metrics import sphere_distortion
 
-    res = MapResult(U=U, method=f"equiareal-{method}", energy_history=history, iterations=n_sem + n_gn,
+    res = MapResult(U=U, method=f"equiareal-{method}", energy_history=history, iterations=n_sem + n_gn + n_descent,
                     timings=timings, repaired_faces=repaired, orientation_flipped=flipped,
-                    info={"sem_iterations": n_sem, "gauss_newton_iterations": n_gn,
+                    info={"sem_iterations": n_sem, "gauss_newton_iterations": n_gn, "descent_iterations": n_descent,
                           "cem_iterations": len(cem_history) - 1, "backend": be.describe(),
                           "factorizations": spent[0] + dsolver.factorizations + stats["factorizations"]})
     res.metrics = sphere_distortion(V, F, U)

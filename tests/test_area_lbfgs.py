@@ -1,0 +1,84 @@
+"""The barrier L-BFGS on the area ratios of a sphere map (meshparam.maps.area_lbfgs)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import meshparam as mp
+from meshparam.bijectivity import folded_faces
+from meshparam.geometry import face_areas
+from meshparam.maps import area_lbfgs as al
+from meshparam.metrics import area_ratios
+
+from conftest import MESHES, icosphere
+
+
+def _squeezed(V, power=3.0):
+    """A fold-free, far from equiareal map of the unit sphere onto itself: the polar angle raised to a power."""
+    theta = np.arccos(np.clip(V[:, 2], -1, 1))
+    phi = np.arctan2(V[:, 1], V[:, 0])
+    t = np.pi * (theta / np.pi) ** power
+    return np.column_stack([np.sin(t) * np.cos(phi), np.sin(t) * np.sin(phi), np.cos(t)])
+
+
+def test_gradient_matches_finite_differences():
+    V, F = icosphere(2)
+    U = _squeezed(V, 1.5)
+    Ft = np.ascontiguousarray(F.T)
+    s = face_areas(V, F)
+    w = s / s.sum()
+    for orientation, faces in ((1.0, F), (-1.0, F[:, ::-1])):
+        Ft = np.ascontiguousarray(faces.T)
+        E, G, r = al.ratio_energy(U, Ft, w, orientation)
+        assert np.isfinite(E) and E > 0 and np.isclose((r * w).sum(), 1.0)
+        D = np.random.default_rng(1).normal(size=U.shape)
+        h = 1e-6
+        fd = (al.ratio_energy(U + h * D, Ft, w, orientation, gradient=False)[0]
+              - al.ratio_energy(U - h * D, Ft, w, orientation, gradient=False)[0]) / (2 * h)
+        assert np.isclose(fd, np.vdot(G, D), rtol=1e-5)
+
+
+def test_a_folded_map_has_infinite_energy():
+    V, F = icosphere(1)
+    Ft = np.ascontiguousarray(F.T)
+    w = face_areas(V, F) / face_areas(V, F).sum()
+    assert np.isinf(al.ratio_energy(V, np.ascontiguousarray(F[:, ::-1].T), w, 1.0)[0])
+    U = V.copy()
+    U[0] = -U[0]  # one vertex through the sphere: its faces fold
+    assert np.isinf(al.ratio_energy(U / np.linalg.norm(U, axis=1, keepdims=True), Ft, w, 1.0)[0])
+
+
+def test_an_equiareal_map_stays_put():
+    V, F = icosphere(3)
+    U, its = al.refine_area_lbfgs(V, F, face_areas(V, F), orientation=1.0, tolerance=1e-12)
+    assert its == 0 and np.array_equal(U, V)
+
+
+@pytest.mark.parametrize("orientation", [1.0, -1.0])
+def test_a_squeezed_sphere_becomes_equiareal_and_stays_fold_free(orientation):
+    V, F = icosphere(3)
+    F = F if orientation > 0 else F[:, ::-1]
+    U0 = _squeezed(V)
+    sd0 = area_ratios(V, F, U0).std()
+    assert sd0 > 0.5 and folded_faces(U0, F, orientation=orientation).size == 0
+    energies = []
+    U, its = al.refine_area_lbfgs(U0, F, face_areas(V, F), orientation=orientation, history=energies)
+    assert its > 0 and np.all(np.diff(energies) <= 0)  # a descent
+    assert folded_faces(U, F, orientation=orientation).size == 0
+    assert np.allclose(np.linalg.norm(U, axis=1), 1.0, atol=1e-14)
+    assert area_ratios(V, F, U).std() < 0.02 * sd0
+
+
+def test_sem_goes_on_to_the_descent_where_it_stays_far_from_equiareal():
+    """knight_1k: the refined SEM's candidates stop at SD 0.55 (its conformal map crushes faces to 1e-7 of
+    their share); the descent takes it below 0.2, fold-free. bunny_7k: 0.097 -> about area_tolerance."""
+    from meshparam.io import read_surface
+
+    V, F = read_surface(MESHES / "knight_1k.off")
+    res = mp.spherical_area_preserving_map(V, F, return_result=True)
+    assert res.info["descent_iterations"] > 0
+    assert res.metrics["folded_faces"] == 0 and res.metrics["area_ratio_sd"] < 0.2
+    bunny = mp.spherical_area_preserving_map(*read_surface(MESHES / "bunny_7k.off"), return_result=True)
+    assert bunny.info["descent_iterations"] > 0 and bunny.metrics["area_ratio_sd"] < 0.012
+    planck = mp.spherical_area_preserving_map(*read_surface(MESHES / "max_planck_18k.obj"), return_result=True)
+    assert planck.info["descent_iterations"] == 0  # within 2 area_tolerance already: the stage does not run
