@@ -8,7 +8,8 @@ Commands::
     meshparam tetrahedralize IN OUT [--edge-length L | --edge-length-fraction F] [--epsilon E]
                             [--max-faces N] [--report R.json|-] [--quiet] [--debug]
     meshparam ball IN OUT [--method refined|paper] [--solver auto|cholmod|scipy] [--report R.json|-]
-                            [--histogram H.png] [--edge-length L | --edge-length-fraction F]
+                            [--histogram H.png] [--allow-inverted]
+                            [--edge-length L | --edge-length-fraction F]
                             [--epsilon E] [--max-faces N] [--quiet] [--debug]
     meshparam demo [--out DIR] [--method conformal|equiareal|both] [--quiet] [--debug]
     meshparam partition IN OUTDIR [--parts N] [--scheme octants|slabs|sectors] ...
@@ -209,6 +210,10 @@ def build_parser() -> argparse.ArgumentParser:
                            "stretch factors, inverted tets); '-' for stdout")
     ball.add_argument("--histogram", metavar="H.png",
                       help="write a PNG histogram of the stretch factors sigma (like Fig. 6.4; needs matplotlib)")
+    ball.add_argument("--allow-inverted", action="store_true",
+                      help="write the map even where tets stay inverted (or boundary faces folded) after the "
+                           "untangling, with a warning; without it such a map is exit 3 (map_not_bijective) and "
+                           "nothing is written")
     _add_tetrahedralize_options(ball, surface_only=True)
 
     demo = sub.add_parser(

@@ -11,7 +11,7 @@ from . import __version__
 from .atomic import StagedOutputs
 from .cli import (Console, UsageError, _check_targets, _check_tet_target, _require_matplotlib, _resolve_solver,
                   _rounded, _validate, _write_report)
-from .errors import MeshReadError
+from .errors import MeshReadError, MeshValidationError
 from .io import SURFACE_FORMATS, read_surface
 from .params import check_options
 from .tetio import TET_FORMATS, read_tet_mesh, write_tet_mesh
@@ -223,7 +223,7 @@ def run_ball(args, console: Console) -> int:
         name = src.name
 
     result, seconds["map"] = _ball_map(V, info, method=args.method, solver=solver, backend=args.backend, name=name,
-                                       console=console)
+                                       console=console, allow_inverted=args.allow_inverted)
 
     with StagedOutputs() as staged:
         if solid_path is not None:
@@ -313,7 +313,10 @@ def _ball_input_kind(src: Path) -> str:
                                   f"{', '.join(TET_FORMATS)} or closed surfaces {', '.join(SURFACE_FORMATS)}")
 
 
-def _ball_map(V, info, *, method: str, solver: str, backend: str, name: str, console: Console):
+def _ball_map(V, info, *, method: str, solver: str, backend: str, name: str, console: Console,
+              allow_inverted: bool = True):
+    """The ball map; a map with inverted tets or folded boundary faces is ``map_not_bijective`` (exit 3)
+    unless ``allow_inverted``, which writes it with a warning."""
     from .maps import ball
 
     console.progress(f"mapping: volume-preserving (VSEM {method}, solver {solver}) ...")
@@ -323,10 +326,15 @@ def _ball_map(V, info, *, method: str, solver: str, backend: str, name: str, con
     seconds = time.perf_counter() - t
     console.progress(f"  {result.iterations} iterations, {seconds:.2f} s")
     inverted = int(result.metrics.get("inverted_tets", 0))
+    folds = int(result.metrics.get("boundary_folded_faces", 0))
+    if (inverted or folds) and not allow_inverted:
+        raise MeshValidationError(
+            name, "map_not_bijective",
+            f"{inverted} of {len(info.T)} tets are inverted and {folds} boundary faces fold in the ball map after "
+            f"the untangling ({seconds:.1f} s); nothing written (--allow-inverted writes it with a warning)")
     if inverted:
         console.warning(f"{name}: {inverted} of {len(info.T)} tets are inverted in the ball map; the map is "
                         "not bijective")
-    folds = int(result.metrics.get("boundary_folded_faces", 0))
     if folds:
         console.warning(f"{name}: {folds} boundary faces fold on the sphere")
     return result, seconds

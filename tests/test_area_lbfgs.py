@@ -71,7 +71,7 @@ def test_a_squeezed_sphere_becomes_equiareal_and_stays_fold_free(orientation):
 
 def test_sem_goes_on_to_the_descent_where_it_stays_far_from_equiareal():
     """knight_1k: the refined SEM's candidates stop at SD 0.55 (its conformal map crushes faces to 1e-7 of
-    their share); the descent takes it below 0.2, fold-free. bunny_7k: 0.097 -> about area_tolerance."""
+    their share); the descent takes it below 0.2, fold-free. bunny_7k: 0.097 -> 2 area_tolerance."""
     from meshparam.io import read_surface
 
     V, F = read_surface(MESHES / "knight_1k.off")
@@ -79,6 +79,6 @@ def test_sem_goes_on_to_the_descent_where_it_stays_far_from_equiareal():
     assert res.info["descent_iterations"] > 0
     assert res.metrics["folded_faces"] == 0 and res.metrics["area_ratio_sd"] < 0.2
     bunny = mp.spherical_area_preserving_map(*read_surface(MESHES / "bunny_7k.off"), return_result=True)
-    assert bunny.info["descent_iterations"] > 0 and bunny.metrics["area_ratio_sd"] < 0.012
+    assert bunny.info["descent_iterations"] > 0 and bunny.metrics["area_ratio_sd"] <= 2 * 0.008
     planck = mp.spherical_area_preserving_map(*read_surface(MESHES / "max_planck_18k.obj"), return_result=True)
     assert planck.info["descent_iterations"] == 0  # within 2 area_tolerance already: the stage does not run

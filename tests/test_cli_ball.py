@@ -101,6 +101,35 @@ def test_ball_on_a_tet_mesh_keeps_rows(tmp_path, capsys):
     assert SPOT_TET.read_bytes() == before
 
 
+def test_a_map_with_inverted_tets_is_refused_unless_allowed(tmp_path, capsys, monkeypatch):
+    """Exit 0 means a bijective map (issue 15's contract): inverted tets left after the untangling are
+    exit 3 map_not_bijective with nothing written; --allow-inverted writes the map with a warning."""
+    from tetmeshes import cube_grid
+
+    import meshparam.maps.ball as ball_module
+    from meshparam.tetio import write_tet_mesh
+
+    real = ball_module.ball_volume_preserving_map
+
+    def leaves_two_inverted(*args, **kwargs):
+        result = real(*args, **kwargs)
+        result.metrics["inverted_tets"] = 2  # what the octopus solid's untangling leaves (12 there)
+        return result
+
+    monkeypatch.setattr(ball_module, "ball_volume_preserving_map", leaves_two_inverted)
+    src = tmp_path / "cube.mesh"
+    write_tet_mesh(src, *cube_grid(3))
+    out = tmp_path / "out" / "ball.mesh"
+    out.parent.mkdir()
+    assert main(["ball", str(src), str(out), "-q"]) == 3
+    err = capsys.readouterr().err
+    assert "map_not_bijective" in err and "2 of 162 tets are inverted" in err and "cube.mesh" in err
+    assert list(out.parent.iterdir()) == []
+    assert main(["ball", str(src), str(out), "-q", "--allow-inverted"]) == 0
+    assert "2 of 162 tets are inverted in the ball map" in capsys.readouterr().err
+    assert [p.name for p in out.parent.iterdir()] == ["ball.mesh"]
+
+
 @needs_pytetwild
 def test_ball_on_a_surface_writes_the_solid(tmp_path, capsys, ico_obj):
     out = tmp_path / "ico_ball.vtu"

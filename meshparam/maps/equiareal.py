@@ -121,7 +121,8 @@ def area_ratios_sd(Vn: np.ndarray, F: np.ndarray, U: np.ndarray) -> float:
 CHECKPOINT_STALL = 0.1
 
 #: The refined map goes on with the barrier L-BFGS of :mod:`meshparam.maps.area_lbfgs` where its best
-#: candidate's area-ratio SD stays above this many times ``area_tolerance`` (docs/decisions.md D10).
+#: candidate's area-ratio SD stays above this many times ``area_tolerance``, until it is within it
+#: (docs/decisions.md D10).
 DESCENT_START = 2.0
 
 
@@ -312,7 +313,10 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
         if descent and sd > DESCENT_START * area_tolerance:
             # still far from equiareal (crushed limbs): the barrier L-BFGS on the ratios themselves
             t = time.perf_counter()
-            X, n_descent = refine_area_lbfgs(U, F, source_areas, orientation=orientation, tolerance=area_tolerance)
+            # it ends once within the band where the Gauss-Newton candidates end (the slow tail below it
+            # took 2-5x as long: falconstatue_52k SD 0.014 after 17 s, 0.0065 after 86 s)
+            X, n_descent = refine_area_lbfgs(U, F, source_areas, orientation=orientation,
+                                             tolerance=DESCENT_START * area_tolerance)
             if area_ratios_sd(Vn, F, X) < sd:
                 U = X
                 history.append(normalized_stretch_energy(U, F, source_areas))
