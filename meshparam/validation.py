@@ -302,15 +302,17 @@ def _edge_topology(Ft, face_id, n):
     """Edge counts and the defects that follow from them (half-edge h = 3 f + k: F[f, k] -> F[f, k+1])."""
     tail = Ft.ravel()
     head = Ft[:, [1, 2, 0]].ravel()
-    lo, hi = np.minimum(tail, head), np.maximum(tail, head)
-    key = lo * n + hi
+    key = np.minimum(tail, head) * n + np.maximum(tail, head)
     by_edge = np.argsort(key, kind="stable")  # half-edges grouped by edge, in half-edge order
     ks = key[by_edge]
+    del key  # the half-edge arrays dominate the memory of a large mesh: each goes once it is used
     first = np.r_[True, ks[1:] != ks[:-1]]
     keys = ks[first]
     counts = np.diff(np.r_[np.flatnonzero(first), ks.size])
-    edge_of = np.empty(ks.size, dtype=np.int64)
+    del ks
+    edge_of = np.empty(first.size, dtype=np.int64)
     edge_of[by_edge] = np.cumsum(first) - 1
+    del first
     elo, ehi = keys // n, keys % n
     defects = []
 
@@ -360,14 +362,15 @@ def _fans_of_closed_manifold(Ft, tail, edge_of, by_edge, n):
     on 100K faces: 8 ms, against 42 ms for the connected components below).
     """
     m = len(Ft)
-    twin = np.empty(3 * m, dtype=np.int64)
+    index = np.int32 if 3 * m < 2**31 else np.int64  # half the memory of the corner arrays
+    twin = np.empty(3 * m, dtype=index)
     pairs = by_edge.reshape(-1, 2)  # each edge's two half-edges are adjacent in by_edge
     twin[pairs[:, 0]], twin[pairs[:, 1]] = pairs[:, 1], pairs[:, 0]
     # half-edge h = 3 f + k runs F[f, k] -> F[f, k+1] and is also corner h; prev(h) ends at F[f, k], so
     # its twin starts there, in the neighbouring face: the successor of corner h is twin(prev(h))
-    h = np.arange(3 * m)
-    prev = h - h % 3 + (h % 3 + 2) % 3
-    succ = twin[prev]
+    h = np.arange(3 * m, dtype=index)
+    succ = twin[h - h % 3 + (h % 3 + 2) % 3]
+    del twin
     label = h.copy()
     steps = int(np.bincount(tail, minlength=n).max())
     jump = succ
