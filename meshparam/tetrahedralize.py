@@ -62,6 +62,11 @@ _import_lock = threading.Lock()
 #: The module that runs fTetWild in its own process.
 _CHILD_MODULE = "meshparam._ftetwild_child"
 
+#: Seconds fTetWild may run before the tetrahedralization is given up (``tetrahedralization_failed``): the
+#: dev surfaces take 7-60 s on 2 cores, a self-intersecting mutant of spot ran past 4 minutes.
+#: ``MESHPARAM_FTETWILD_TIMEOUT`` (seconds) overrides it.
+FTETWILD_TIMEOUT = 600.0
+
 
 def import_pytetwild():
     """The ``pytetwild`` module, imported now; raises :class:`BackendUnavailableError` if unusable.
@@ -253,8 +258,17 @@ def _run_ftetwild(V, F, fraction, edge_length, epsilon, name, target):
     with tempfile.TemporaryDirectory(prefix="meshparam-ftetwild-") as folder:
         np.savez(os.path.join(folder, "input.npz"), V=V, F=F, fraction=fraction, epsilon=epsilon,
                  edge_length=np.array([] if edge_length is None else [edge_length], dtype=np.float64))
-        proc = subprocess.run([sys.executable, "-m", _CHILD_MODULE, folder], cwd=folder, env=env,
-                              stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        limit = _timeout()
+        try:
+            proc = subprocess.run([sys.executable, "-m", _CHILD_MODULE, folder], cwd=folder, env=env,
+                                  stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                  timeout=limit)
+        except subprocess.TimeoutExpired:  # run() has killed the child
+            raise MeshValidationError(
+                f"{name} (tetrahedralizing)", "tetrahedralization_failed",
+                f"fTetWild did not finish within {limit:g} s at edge length {target:.4g}, envelope {epsilon:g} "
+                "(self-intersections can make it grind; MESHPARAM_FTETWILD_TIMEOUT sets the limit): repair the "
+                "surface or try another edge length or envelope") from None
         result = os.path.join(folder, "output.npz")
         if proc.returncode == 0 and os.path.exists(result):
             with np.load(result) as data:
@@ -271,6 +285,19 @@ def _run_ftetwild(V, F, fraction, edge_length, epsilon, name, target):
         f"{name} (tetrahedralizing)", "tetrahedralization_failed",
         f"fTetWild {how} at edge length {target:.4g}, envelope {epsilon:g}; spikes or self-intersections can do "
         "this: repair the surface or try another edge length or envelope")
+
+
+def _timeout() -> float:
+    value = os.environ.get("MESHPARAM_FTETWILD_TIMEOUT")
+    if value is None:
+        return FTETWILD_TIMEOUT
+    try:
+        limit = float(value)
+    except ValueError:
+        limit = -1.0
+    if not (np.isfinite(limit) and limit > 0):
+        raise ParameterError("MESHPARAM_FTETWILD_TIMEOUT", value, "a positive number of seconds")
+    return limit
 
 
 def _decimate(V: np.ndarray, F: np.ndarray, max_faces: int, name: str):

@@ -276,6 +276,31 @@ def test_a_crash_of_ftetwild_is_a_named_rejection(tmp_path, monkeypatch, capsys,
     assert list(out.parent.iterdir()) == []
 
 
+@needs_pytetwild
+def test_ftetwild_past_its_time_limit_is_a_named_rejection(tmp_path, monkeypatch, capsys, ico_obj):
+    """A self-intersecting spot mutant kept fTetWild busy for minutes: past MESHPARAM_FTETWILD_TIMEOUT the
+    child is killed and the caller gets exit 3 naming the limit, with nothing written."""
+    import time
+
+    import meshparam.tetrahedralize as mt
+
+    (tmp_path / "slow_child.py").write_text("import time\ntime.sleep(60)\n")
+    monkeypatch.setenv("PYTHONPATH", str(tmp_path))
+    monkeypatch.setenv("MESHPARAM_FTETWILD_TIMEOUT", "1.5")
+    monkeypatch.setattr(mt, "_CHILD_MODULE", "slow_child")
+    out = tmp_path / "out" / "ball.mesh"
+    out.parent.mkdir()
+    t = time.perf_counter()
+    assert main(["ball", str(ico_obj), str(out), "-q"]) == 3
+    assert time.perf_counter() - t < 30
+    err = capsys.readouterr().err
+    assert "tetrahedralization_failed" in err and "did not finish within 1.5 s" in err
+    assert list(out.parent.iterdir()) == []
+    monkeypatch.setenv("MESHPARAM_FTETWILD_TIMEOUT", "soon")
+    assert main(["ball", str(ico_obj), str(out), "-q"]) == 2
+    assert "MESHPARAM_FTETWILD_TIMEOUT" in capsys.readouterr().err
+
+
 def test_tetrahedralize_rejects_bad_options():
     from meshparam.errors import MeshParamError
     from meshparam.tetrahedralize import tetrahedralize

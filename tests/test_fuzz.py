@@ -101,12 +101,14 @@ def test_binary_mutants_keep_the_contract(name, tmp_path):
 BALL_OF_SURFACE = ("--edge-length-fraction", "0.1", "--epsilon", "0.005")
 
 
-def test_surface_mutants_through_ball_keep_the_contract(tmp_path):
+def test_surface_mutants_through_ball_keep_the_contract(tmp_path, monkeypatch):
+    monkeypatch.setenv("MESHPARAM_FTETWILD_TIMEOUT", "60")  # a self-intersecting mutant can keep fTetWild busy
     outcomes = _campaign("bumpy_sphere_2k.off", 40, tmp_path, job="ball", options=BALL_OF_SURFACE)
     assert any(o.code == 0 for o in outcomes) and any(o.code == 3 for o in outcomes)
 
 
 @pytest.mark.fuzz
 @pytest.mark.parametrize("name", ["bumpy_sphere_2k.off", "spot.obj"])
-def test_more_surface_mutants_through_ball_keep_the_contract(name, tmp_path):
+def test_more_surface_mutants_through_ball_keep_the_contract(name, tmp_path, monkeypatch):
+    monkeypatch.setenv("MESHPARAM_FTETWILD_TIMEOUT", "60")
     _campaign(name, 150, tmp_path, job="ball", options=BALL_OF_SURFACE)
