@@ -24,7 +24,6 @@ def _squeezed(V, power=3.0):
 def test_gradient_matches_finite_differences():
     V, F = icosphere(2)
     U = _squeezed(V, 1.5)
-    Ft = np.ascontiguousarray(F.T)
     s = face_areas(V, F)
     w = s / s.sum()
     for orientation, faces in ((1.0, F), (-1.0, F[:, ::-1])):

@@ -35,7 +35,6 @@ MEMORY = 8
 REFRESH = 10
 #: A bound for safety only: the progress stop ends every map seen long before it.
 MAX_ITERATIONS = 20_000
-STEPS = []
 
 
 def _faces(U, Ft, orientation):
@@ -212,7 +211,6 @@ def refine_area_lbfgs(U, F, source_areas, *, orientation, tolerance=0.0, history
         else:
             break
         last = step
-        STEPS.append(step)
         E1, G1, r = ratio_energy(X, Ft, w, orientation, incidence=incidence)
         G1 = _tangent(G1, X)
         s, y = X - U, G1 - G

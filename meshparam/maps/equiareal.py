@@ -306,20 +306,22 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
             run()
             if candidates and np.sqrt(log_area_energy(candidates[-1][0], F, source_areas)) <= area_tolerance:
                 break
-        U, n_sem, n_gn, hist = min(candidates, key=lambda c: area_ratios_sd(Vn, F, c[0]))
+        sds = [area_ratios_sd(Vn, F, c[0]) for c in candidates]
+        best = int(np.argmin(sds))
+        (U, n_sem, n_gn, hist), sd = candidates[best], sds[best]
         history[:] = hist
         timings["gauss_newton"] = time.perf_counter() - t
-        sd = area_ratios_sd(Vn, F, U)
         if descent and sd > DESCENT_START * area_tolerance:
-            # still far from equiareal (crushed limbs): the barrier L-BFGS on the ratios themselves
+            # still far from equiareal (crushed limbs): the barrier L-BFGS on the ratios themselves, until
+            # within the band where the Gauss-Newton candidates end (the slower tail below it: D10)
             t = time.perf_counter()
-            # it ends once within the band where the Gauss-Newton candidates end (the slow tail below it
-            # took 2-5x as long: falconstatue_52k SD 0.014 after 17 s, 0.0065 after 86 s)
             X, n_descent = refine_area_lbfgs(U, F, source_areas, orientation=orientation,
                                              tolerance=DESCENT_START * area_tolerance)
             if area_ratios_sd(Vn, F, X) < sd:
                 U = X
                 history.append(normalized_stretch_energy(U, F, source_areas))
+            else:
+                n_descent = 0  # its map was not kept
             timings["area_descent"] = time.perf_counter() - t
     check_finite(U, "SEM")
     U, flipped = orient_like_source(U, F, orientation)
