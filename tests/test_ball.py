@@ -3,13 +3,16 @@ import numpy as np
 import pytest
 
 from meshparam.errors import MeshValidationError
-from meshparam.maps.ball import ball_volume_preserving_map, lbfgs_iteration_cap, normalize_solid
+from meshparam.backends import get_backend
+from meshparam.maps.ball import (CURVATURE_CLIP, GRAPH_REGULARIZATION, METRIC_SHIFT, _curvature_metric,
+                                  ball_volume_preserving_map, lbfgs_iteration_cap, normalize_solid)
+from meshparam.solvers import DirichletSolver
 from meshparam.maps.untangle import polish_ball_map, untangle_ball_map
 from meshparam.maps.volume_newton import refine_volume
 from meshparam.bijectivity import face_dets, folded_faces
 from meshparam.geometry import face_areas
 from meshparam.tetbijectivity import inverted_tets
-from meshparam.tetlaplacian import TetLaplacianPattern, tet_volumes
+from meshparam.tetlaplacian import TetLaplacianPattern, tet_cotangent_edge_weights, tet_volumes
 from meshparam.tetvalidation import boundary_faces
 
 from tetmeshes import ball_grid, cube_grid, shared_tet
@@ -238,3 +241,44 @@ def test_untangling_volume_gradients_match_finite_differences():
     D = rng.standard_normal(X.shape)
     h = 1e-6
     assert abs((E(X + h * D) - E(X - h * D)) / (2 * h) - (g * D).sum()) < 1e-8
+
+
+def test_curvature_metric_is_the_image_laplacian_with_each_tet_weighted_by_one_over_its_ratio():
+    V, T = ball_grid(4)
+    Vn = normalize_solid(V, T)
+    n = len(Vn)
+    vs = np.abs(tet_volumes(Vn, T))
+    P = TetLaplacianPattern(T, n)
+    graph = P.assemble_data(np.ones((len(T), 6)))
+    captured = []
+
+    class Recorder(DirichletSolver):
+        def preconditioner(self, data):
+            captured.append(np.array(data))
+            return super().preconditioner(data)
+
+    factory = _curvature_metric(P, graph, get_backend("numpy"), T, vs, Recorder(P))
+
+    def expected(X, scale):
+        data = P.assemble_data(tet_cotangent_edge_weights(X, T) * scale[:, None])
+        reg = np.abs(data[P.diag_pos]).mean() / np.abs(graph[P.diag_pos]).mean()
+        data = data + GRAPH_REGULARIZATION * reg * graph
+        data[P.diag_pos] *= 1.0 + METRIC_SHIFT
+        return data
+
+    # at the source every ratio is 1: the source's cotangent Laplacian, and the callable inverts it
+    solve = factory(Vn)
+    np.testing.assert_allclose(captured[-1], expected(Vn, np.ones(len(T))), rtol=1e-12)
+    x = np.random.default_rng(0).standard_normal((n, 3))
+    np.testing.assert_allclose(solve(P.matrix(captured[-1]) @ x), x, atol=1e-8)
+    # an interior vertex pulled towards a neighbour crushes the tets on one side of it: those become stiffer
+    inner = np.flatnonzero(np.linalg.norm(Vn, axis=1) < 0.5)[0]
+    X = Vn.copy()
+    X[inner] += 0.6 * (Vn[T[(T == inner).any(axis=1)][0]].mean(axis=0) - Vn[inner])
+    vol = tet_volumes(X, T)
+    assert (vol > 0).all()
+    rho = vol / vol.sum() / (vs / vs.sum())
+    assert rho.min() < 0.7 and rho.max() > 1.2
+    factory(X)
+    np.testing.assert_allclose(captured[-1], expected(X, np.clip(1.0 / rho, *CURVATURE_CLIP)), rtol=1e-12)
+    assert not np.allclose(captured[-1], expected(X, np.ones(len(T))), rtol=1e-3)

@@ -143,6 +143,43 @@ def test_lbfgs_with_the_exact_inverse_as_metric_solves_a_quadratic_at_once():
     assert np.abs(x2 - np.linalg.solve(A, b)).max() > 1e-6
 
 
+def test_a_refreshed_metric_replaces_the_old_one_and_its_kept_pairs():
+    rng = np.random.default_rng(1)
+    M = rng.standard_normal((30, 30))
+    A = M @ M.T + 30 * np.eye(30)
+    b = rng.standard_normal(30)
+    fun = lambda x: (0.5 * x @ A @ x - b @ x, A @ x - b)  # noqa: E731
+    Ainv = np.linalg.inv(A)
+    calls = []
+
+    def refresh(it, x):
+        calls.append(it)
+        return (lambda v: Ainv @ v) if it == 3 else None
+
+    # identity metric for 3 iterations, then the exact inverse: the pairs' K^-1 y are recomputed in it
+    # and gamma = s.y / y.K^-1 y = 1, so the next step lands on the minimum
+    x, info = preconditioned_lbfgs(fun, np.zeros(30), lambda v: v, iterations=4, rel_tolerance=0.0, refresh=refresh)
+    assert calls == [1, 2, 3, 4]
+    np.testing.assert_allclose(x, np.linalg.solve(A, b), atol=1e-8)
+    x2, _ = preconditioned_lbfgs(fun, np.zeros(30), lambda v: v, iterations=4, rel_tolerance=0.0)
+    assert np.abs(x2 - np.linalg.solve(A, b)).max() > 1e-6
+
+
+def test_a_refused_trial_is_refused_on_its_determinants_alone():
+    Vn, T, Fb, boundary, vol, area = _setup()
+    U = _squeezed(Vn, boundary)
+    energy = BarrierVolumeEnergy(T, Fb, boundary, vol, area)
+    E, G = energy(U.ravel())
+    assert np.isfinite(E) and G.shape == (U.size,)
+    X = U.copy()
+    X[np.flatnonzero(~boundary)[0]] += 5.0
+    assert energy(X.ravel()) == (np.inf, None)
+    assert energy._last[0] is not X.ravel()  # the refused trial did not replace the last admissible one
+    # the admissible evaluation after it is the same as before
+    E2, G2 = energy(U.ravel())
+    assert E2 == E and np.array_equal(G2, G)
+
+
 def test_refinement_lowers_the_energy_keeps_the_map_bijective_and_the_boundary_on_the_sphere():
     Vn, T, Fb, boundary, vol, area = _setup()
     U = _squeezed(Vn, boundary)

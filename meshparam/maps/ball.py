@@ -81,6 +81,9 @@ WIDE_TANGLE_SHARE = 0.1
 #: (:data:`meshparam.maps.volume_lbfgs.PROGRESS_GAIN`; docs/decisions.md D8): the untangled map is a rough
 #: start (cheburashka_13k_tet: D 0.067 with 3x, 0.0225 with 6x).
 EXTEND_ITERATIONS = 6
+#: ... and this many after the Gauss-Newton steps that follow an untangling made the large moves
+#: (docs/decisions.md D11: body_gca90_20k_tet D 0.017 with 1x, 0.008 with 2x, 0.0027 with 6x in 2x the time).
+EXTEND_AFTER_GN = 2
 #: Where the untangling freed more than this share of the vertices, the barrier descent runs before the
 #: L-BFGS (as where nearly every vertex is on the boundary), and the L-BFGS damps its steps locally at the
 #: tets they would invert instead of only halving them (not where nearly every vertex is on the boundary:
@@ -89,6 +92,8 @@ EXTEND_ITERATIONS = 6
 #: (100 %): 0.233, 0.031, -, 0.028 (Alg. 4.4: 0.444). On bunny, spot and david (10-31 % freed) the damping
 #: gained nothing for 1-3 s more.
 VERY_WIDE_TANGLE_SHARE = 0.5
+#: Range of the per-tet scale ``1 / rho`` of the L-BFGS metric (:func:`_curvature_metric`).
+CURVATURE_CLIP = (0.01, 1e4)
 #: Share of the L-BFGS iterations spent on the vertex-star energy (the quantity of (6.1)) after those on
 #: the tet energy (:func:`meshparam.maps.volume_lbfgs.refine_ball_lbfgs`).
 STAR_SHARE = 0.25
@@ -124,6 +129,29 @@ def scaled_stretch_energy(vol_src: np.ndarray, T: np.ndarray, U: np.ndarray) -> 
     return float(vol_src.sum() * (vf * vf / vol_src).sum() / vf.sum() ** 2)
 
 
+def _curvature_metric(pattern: TetLaplacianPattern, graph: np.ndarray, be, T: np.ndarray, vol_src: np.ndarray,
+                      dsolver):
+    """``factory(X) -> K^-1``: the metric of the L-BFGS refinement at the map ``X``.
+
+    ``K`` is the cotangent Laplacian (4.12) of the image ``X`` with each tet's weights scaled by ``1 / rho``
+    (``rho`` its normalised volume ratio, clipped to ``[CURVATURE_CLIP[0], CURVATURE_CLIP[1]]``): the
+    Gauss-Newton curvature of ``w log(rho)^2`` is ``~ 2 w |grad vol|^2 / vol^2``, the Laplacian's weight
+    ``~ |grad vol|^2 / vol``, so ``1 / rho`` makes a crushed tet as stiff in the metric as in the energy.
+    Regularised and shifted as the harmonic map's (:data:`GRAPH_REGULARIZATION`, :data:`METRIC_SHIFT`).
+    """
+    share = vol_src / vol_src.sum()
+
+    def factory(X):
+        vol = tet_volumes(X, T)
+        rho = vol / vol.sum() / share
+        ew = be.tet_cotangent_edge_weights(X, T) * np.clip(1.0 / rho, *CURVATURE_CLIP)[:, None]
+        metric = _regularized(pattern, pattern.assemble_data(ew), graph)
+        metric[pattern.diag_pos] *= 1.0 + METRIC_SHIFT
+        return dsolver.preconditioner(metric)
+
+    return factory
+
+
 def _regularized(data_pattern: TetLaplacianPattern, data: np.ndarray, graph: np.ndarray) -> np.ndarray:
     """Assembled Laplacian ``data`` plus :data:`GRAPH_REGULARIZATION` times the graph Laplacian ``graph``."""
     scale = np.abs(data[data_pattern.diag_pos]).mean()
@@ -148,7 +176,9 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
         ``"paper"``: Alg. 4.4 as published: harmonic extension of the boundary map, then the
         iteration (4.20) until the stretch energy decreases by less than ``tolerance`` (at most 10
         iterations). ``"refined"`` (default): the harmonic map, its inverted tets untangled
-        (:mod:`meshparam.maps.untangle`), then the preconditioned L-BFGS of
+        (:mod:`meshparam.maps.untangle`) and, after an untangling (up to :data:`LARGE_VERTICES`),
+        Gauss-Newton steps of :mod:`meshparam.maps.volume_newton` stopped on their progress, then the
+        preconditioned L-BFGS (metric: :func:`_curvature_metric`, refreshed) of
         :mod:`meshparam.maps.volume_lbfgs` on a barrier energy of the log volume ratios of the tets,
         then (the last :data:`STAR_SHARE` of the iterations) of the vertex stars that (6.1) measures,
         the boundary gliding on the sphere; no step inverts a tet or folds a boundary face. ``"fast"``:
@@ -347,23 +377,39 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
                                     rel_tolerance=GN_REL_TOLERANCE, history=history)
             n_gn += more
             timings["gauss_newton"] += time.perf_counter() - t
+        gn_after = method == "refined" and lbfgs and rough and not large
+        if gn_after:
+            # an untangled map is far from volume-preserving in the large (a limb's volume crushed at one end,
+            # swollen in the middle), which the L-BFGS's metric moves only slowly: Gauss-Newton steps of the
+            # tet energy first, stopped on their progress (arm_17k_tet: D 0.193 -> 0.014; docs/decisions.md D11)
+            t = time.perf_counter()
+            g, more = refine_volume(g, T_work, vs, pattern, fixed, boundary_faces=Fb,
+                                    max_iterations=gn_iterations, solver=gn_solver, volume_tolerance=2e-3,
+                                    rel_tolerance=GN_REL_TOLERANCE)  # its energy is not (4.18): not in history
+            n_gn += more
+            gn_after = more > 0
+            timings["gauss_newton"] += time.perf_counter() - t
         if lbfgs or large_star:
             t = time.perf_counter()
             # the untangled map's own cotangent Laplacian (its geometry, not the source's: slug_12k_tet D 0.029
             # against 0.082 after 300 iterations, docs/decisions.md D8), or above LBFGS_LARGE_VERTICES the
             # stretch Laplacian (4.17) of the last iterate of (4.20)
-            metric = _regularized(pattern, be.tet_stretch_laplacian_data(pattern, Vn, T_work, g)
-                                  if large_star else be.tet_laplacian_data(pattern, g, T_work), graph)
-            metric[pattern.diag_pos] *= 1.0 + METRIC_SHIFT
-            precond = dsolver.preconditioner(metric)
+            if large_star:
+                metric = _regularized(pattern, be.tet_stretch_laplacian_data(pattern, Vn, T_work, g), graph)
+                metric[pattern.diag_pos] *= 1.0 + METRIC_SHIFT
+                precond = dsolver.preconditioner(metric)
             if large_star:
                 its = star_its = lbfgs_iterations if lbfgs_iterations is not None else LARGE_STAR_ITERATIONS
             else:
                 its = lbfgs_iterations if lbfgs_iterations is not None else lbfgs_iteration_cap(method, len(T_work))
                 star_its = int(round(STAR_SHARE * its))
-            extend = (EXTEND_ITERATIONS if method == "refined" and rough and not large_star and lbfgs_iterations is None
-                      else 1)
-            g, lbfgs_info = refine_ball_lbfgs(g, T_work, fixed, Fb, vol_share, face_share, precond,
+            extend = ((EXTEND_AFTER_GN if gn_after else EXTEND_ITERATIONS)
+                      if method == "refined" and rough and not large_star and lbfgs_iterations is None else 1)
+            factory = None
+            if not large_star:
+                factory = _curvature_metric(pattern, graph, be, T_work, vs, dsolver)
+                precond = factory(g)
+            g, lbfgs_info = refine_ball_lbfgs(g, T_work, fixed, Fb, vol_share, face_share, precond, metric_factory=factory,
                                               iterations=its - star_its, star_iterations=star_its,
                                               local_damping=very_wide and not boundary_bound,
                                               keep_best=large_star, robust_star=very_wide, extend=extend)

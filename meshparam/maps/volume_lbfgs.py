@@ -20,6 +20,10 @@ on 2 cores (with the interior block's factor and a diagonal for the boundary row
 0.0099). The two-loop recursion applies the metric once per iteration: the preconditioned differences
 ``K^-1 y`` are kept with the pairs.
 
+With ``metric_factory`` the metric follows the map: every :data:`REFRESH` iterations it is rebuilt at
+the current iterate (the ball map's: the image's Laplacian with each tet weighted by ``1 / rho``,
+:func:`meshparam.maps.ball._curvature_metric`, docs/decisions.md D11).
+
 The total volume distortion (6.1) is measured on vertex stars (the volume share of the tets around each
 vertex, a smoothed measure), which the tet term above evens out only indirectly: it spends its effort
 on single badly shaped tets. A last phase therefore minimises a vertex-star energy, the squared
@@ -48,6 +52,8 @@ log = logging.getLogger(__name__)
 SHIFT = 0.01
 #: Weight ``lambda`` of the boundary faces' term.
 FACE_WEIGHT = 0.01
+#: Iterations between refreshed metrics (``metric_factory`` of :func:`refine_ball_lbfgs`).
+REFRESH = 20
 #: Sufficient-decrease constant of the backtracking line search.
 ARMIJO = 1e-4
 
@@ -72,6 +78,12 @@ def _tet_terms(X: np.ndarray, TT: np.ndarray):
     d1, d2, d3 = corner_edges(element_columns(X, TT))
     g1, g2, g3 = cross_columns(d2, d3), cross_columns(d3, d1), cross_columns(d1, d2)
     return dot_columns(d1, g1) / 6.0, (g1, g2, g3)
+
+
+def _tet_volumes(X: np.ndarray, TT: np.ndarray) -> np.ndarray:
+    """Signed volumes of the tets ``TT`` (4, k)."""
+    d1, d2, d3 = corner_edges(element_columns(X, TT))
+    return dot_columns(d1, cross_columns(d2, d3)) / 6.0
 
 
 def _tet_gradient(n: int, rows: np.ndarray, grads, dv: np.ndarray) -> np.ndarray:
@@ -189,13 +201,17 @@ class BarrierVolumeEnergy:
         self.evaluations += 1
         X, norm = self.positions(x)
         n = X.shape[0]
+        q = element_columns(X, self.FT)
+        h0 = cross_columns(q[1], q[2])
+        det = dot_columns(q[0], h0) / 6.0
+        # a refused trial (a folded face or an inverted tet) costs only its determinants: most trials
+        # the line search refuses are refused here
+        if not (det > 0).all() or not all(self._map(lambda chunk: bool((_tet_volumes(X, chunk[0]) > 0).all()),
+                                                    self._chunks)):
+            return np.inf, None
+        h1, h2 = cross_columns(q[2], q[0]), cross_columns(q[0], q[1])
         parts = self._map(lambda chunk: _tet_terms(X, chunk[0]), self._chunks)
         vol = np.concatenate([v for v, _ in parts]) if len(parts) > 1 else parts[0][0]
-        q = element_columns(X, self.FT)
-        h0, h1, h2 = cross_columns(q[1], q[2]), cross_columns(q[2], q[0]), cross_columns(q[0], q[1])
-        det = dot_columns(q[0], h0) / 6.0
-        if not ((vol > 0).all() and (det > 0).all()):
-            return np.inf, None
         self._last = (x, vol)
         w, c, lam = self.w, self.c, self.face_weight
         total, cone = vol.sum(), det.sum()
@@ -233,7 +249,8 @@ class BarrierVolumeEnergy:
 
 
 def preconditioned_lbfgs(fun, x: np.ndarray, precond, *, iterations: int, memory: int = 10,
-                         rel_tolerance: float = 1e-6, first_step: float = 1e-2, damp=None, callback=None):
+                         rel_tolerance: float = 1e-6, first_step: float = 1e-2, damp=None, callback=None,
+                         refresh=None):
     """Minimise ``fun`` from the admissible ``x`` by L-BFGS in the metric ``precond`` (an SPD inverse).
 
     Parameters
@@ -255,6 +272,9 @@ def preconditioned_lbfgs(fun, x: np.ndarray, precond, *, iterations: int, memory
         admissible, before the line search tests it (the pair then holds the damped step).
     callback : callable, optional
         ``callback(iteration, x, E)`` after each iteration; a true return value stops the iterations.
+    refresh : callable, optional
+        ``refresh(iteration, x) -> precond or None``: a new metric for the iterations from ``x`` on (the
+        kept ``K^-1 y`` are recomputed in it).
 
     Returns
     -------
@@ -330,6 +350,14 @@ def preconditioned_lbfgs(fun, x: np.ndarray, precond, *, iterations: int, memory
         gain = (E - En) / max(abs(E), 1e-300)
         x, E, g, Kg = xn, En, gn, Kgn
         info["iterations"] = it + 1
+        if refresh is not None:
+            fresh = refresh(it + 1, x)
+            if fresh is not None:
+                precond = fresh
+                Kg = precond(g)
+                KY = [precond(y) for y in Y]
+                if Y:
+                    gamma = (S[-1] @ Y[-1]) / (Y[-1] @ KY[-1])
         if callback is not None and callback(it + 1, x, E):
             info["stopped"] = "callback"
             break
@@ -407,7 +435,7 @@ def _progress_stop(minimum: int):
 
 
 def _star_phase(x, T, faces, boundary, vol_share, face_share, metric, executor, *, iterations, memory,
-                rel_tolerance, face_weight, damp, keep_best, robust, extend=1):
+                rel_tolerance, face_weight, damp, keep_best, robust, extend=1, refresh=None):
     """The vertex-star phase of :func:`refine_ball_lbfgs`, with its probe and fallback (:data:`STAR_FORM`)."""
     def energy(form, weight):
         return BarrierVolumeEnergy(T, faces, boundary, vol_share, face_share, face_weight=face_weight,
@@ -439,7 +467,7 @@ def _star_phase(x, T, faces, boundary, vol_share, face_share, metric, executor, 
     if keep_best:
         callback(0, x, None)
     x, info = preconditioned_lbfgs(star, x, metric, iterations=iterations, memory=memory,
-                                   rel_tolerance=rel_tolerance, damp=damp, callback=callback)
+                                   rel_tolerance=rel_tolerance, damp=damp, callback=callback, refresh=refresh)
     info.update(form=form, tet_weight=weight, evaluations=star.evaluations)
     if probe["struggles"] and iterations > info["iterations"]:
         done = info["iterations"]
@@ -448,7 +476,7 @@ def _star_phase(x, T, faces, boundary, vol_share, face_share, metric, executor, 
         star = energy(STAR_FALLBACK_FORM, STAR_FALLBACK_TET_WEIGHT)
         progress = _progress_stop(minimum)  # the callback counts from the phase's start
         x, more = preconditioned_lbfgs(star, x, metric, iterations=iterations - done, memory=memory,
-                                       rel_tolerance=rel_tolerance, damp=damp,
+                                       rel_tolerance=rel_tolerance, damp=damp, refresh=refresh,
                                        callback=lambda it, xi, E: callback(it + done, xi, E))
         info = {**more, "iterations": done + more["iterations"], "energy_before": info["energy_before"],
                 "form": f"{STAR_FORM}, then {STAR_FALLBACK_FORM}", "tet_weight": STAR_FALLBACK_TET_WEIGHT,
@@ -464,7 +492,7 @@ def refine_ball_lbfgs(U: np.ndarray, T: np.ndarray, boundary: np.ndarray, faces:
                       vol_share: np.ndarray, face_share: np.ndarray, precond, *, iterations: int = 40,
                       star_iterations: int = 0, memory: int = 10, rel_tolerance: float = 1e-6,
                       face_weight: float = FACE_WEIGHT, local_damping: bool = False, keep_best: bool = False,
-                      robust_star: bool = False, extend: int = 1):
+                      robust_star: bool = False, extend: int = 1, metric_factory=None):
     """Lower the volume distortion of a bijective ball map (module docstring).
 
     Parameters
@@ -512,8 +540,14 @@ def refine_ball_lbfgs(U: np.ndarray, T: np.ndarray, boundary: np.ndarray, faces:
     t0 = time.perf_counter()
     n = U.shape[0]
 
-    def metric(v):
-        return np.asarray(precond(v.reshape(n, 3)), dtype=np.float64).ravel()
+    def wrap(precond):
+        return lambda v: np.asarray(precond(v.reshape(n, 3)), dtype=np.float64).ravel()
+
+    metric = wrap(precond)
+    refresh = None
+    if metric_factory is not None:
+        def refresh(it, x):
+            return wrap(metric_factory(retract(x.reshape(n, 3), boundary)[0])) if it % REFRESH == 0 else None
 
     workers = min(os.cpu_count() or 1, 8)
     x = np.array(U, dtype=np.float64).ravel()
@@ -528,14 +562,14 @@ def refine_ball_lbfgs(U: np.ndarray, T: np.ndarray, boundary: np.ndarray, faces:
         if iterations > 0:
             progress = _progress_stop(iterations)
             x, info = preconditioned_lbfgs(energy, x, metric, iterations=extend * iterations, memory=memory,
-                                           rel_tolerance=rel_tolerance, damp=damp,
+                                           rel_tolerance=rel_tolerance, damp=damp, refresh=refresh,
                                            callback=lambda it, xi, E: progress(it, E))
         info["evaluations"] = energy.evaluations
         if star_iterations > 0:
             x, info["star"] = _star_phase(x, T, faces, boundary, vol_share, face_share, metric, executor,
                                           iterations=star_iterations, memory=memory, rel_tolerance=rel_tolerance,
                                           face_weight=face_weight, damp=damp, keep_best=keep_best,
-                                          robust=robust_star, extend=extend)
+                                          robust=robust_star, extend=extend, refresh=refresh)
     X, _ = energy.positions(x)
     info["seconds"] = time.perf_counter() - t0
     log.info("L-BFGS: energy %s -> %s in %d iterations (%d evaluations), star phase %s, %.2f s",
