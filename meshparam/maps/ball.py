@@ -409,6 +409,8 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
             if not large_star:
                 factory = _curvature_metric(pattern, graph, be, T_work, vs, dsolver)
                 precond = factory(g)
+                if not rough:  # ratios near 1 and staying so: the metric barely changes (the 12^3 cube:
+                    factory = None  # the same D, 0.5 s more with the rebuilds)
             g, lbfgs_info = refine_ball_lbfgs(g, T_work, fixed, Fb, vol_share, face_share, precond, metric_factory=factory,
                                               iterations=its - star_its, star_iterations=star_its,
                                               local_damping=very_wide and not boundary_bound,
