@@ -72,6 +72,9 @@ def test_spot_tet_published_inverts_refined_does_not():
     # the boundary map inverts cap tets (four corners on the boundary) here: positive before the interior is placed
     caps = refined.info["cap_tets"]
     assert caps["cap_tets"] > 0 and caps["inverted_after"] == 0
+    # the map came out of an untangling: Gauss-Newton steps before the L-BFGS, its extension shortened
+    steps = refined.info["gauss_newton_iterations"]
+    assert steps > 0 and refined.info["gauss_newton"] == f"{steps} steps after the untangling"
 
 
 def test_cap_tets_untangled_on_the_sphere():

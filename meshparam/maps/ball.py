@@ -194,7 +194,8 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
         Cap on the iterations of (4.20) (default 10 for ``"paper"``, 3 for ``"newton"``, none for
         ``"refined"`` and ``"fast"``).
     gn_iterations : int
-        Cap on the Gauss-Newton steps of ``"newton"``.
+        Cap on the Gauss-Newton steps of ``"newton"`` and of ``"refined"`` after an untangling (both stop
+        on their progress first).
     lbfgs_iterations : int, optional
         Cap on the L-BFGS iterations of ``"refined"`` (default :data:`LBFGS_ITERATIONS`) and ``"fast"``
         (:data:`FAST_ITERATIONS`); without it ``"refined"`` goes on, after an untangling, up to
@@ -391,14 +392,13 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
             timings["gauss_newton"] += time.perf_counter() - t
         if lbfgs or large_star:
             t = time.perf_counter()
-            # the untangled map's own cotangent Laplacian (its geometry, not the source's: slug_12k_tet D 0.029
-            # against 0.082 after 300 iterations, docs/decisions.md D8), or above LBFGS_LARGE_VERTICES the
-            # stretch Laplacian (4.17) of the last iterate of (4.20)
+            # the map's own cotangent Laplacian, curvature-weighted (its geometry, not the source's: slug_12k_tet
+            # D 0.029 against 0.082 after 300 iterations, docs/decisions.md D8, D11), or above
+            # LBFGS_LARGE_VERTICES the stretch Laplacian (4.17) of the last iterate of (4.20)
             if large_star:
                 metric = _regularized(pattern, be.tet_stretch_laplacian_data(pattern, Vn, T_work, g), graph)
                 metric[pattern.diag_pos] *= 1.0 + METRIC_SHIFT
                 precond = dsolver.preconditioner(metric)
-            if large_star:
                 its = star_its = lbfgs_iterations if lbfgs_iterations is not None else LARGE_STAR_ITERATIONS
             else:
                 its = lbfgs_iterations if lbfgs_iterations is not None else lbfgs_iteration_cap(method, len(T_work))
@@ -435,5 +435,6 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
                           "cap_tets": caps, "factorizations": dsolver.factorizations, "volume_solver": type(dsolver).__name__,
                           "lbfgs": lbfgs_info,
                           "gauss_newton": ("skipped (large)" if large else
+                                           f"{n_gn} steps after the untangling" if method == "refined" and n_gn else
                                            f"not used ({method})" if method in ("refined", "fast") else None)})
     return res
