@@ -4,8 +4,8 @@ meshio preallocates from the headers: 37 GB for a MEDIT ``Tetrahedra 1000000000`
 block or a VTK ``POINT_DATA`` of 10^12. :func:`check_declared_counts` finds every count meshio reads
 (MEDIT blocks and ``Dimension``; Gmsh ``$Nodes``/``$Elements`` and their 4.1 blocks, ``$NodeData`` and
 the like; legacy-VTK ``POINTS``, ``CELLS``, ``CELL_TYPES``, data sections and FIELD arrays) and refuses
-one that is negative or more than the file's bytes can hold. VTU is not checked: meshio sizes its
-arrays from the decoded data, not from ``NumberOfPoints``.
+one that is negative or more than the file's bytes can hold. VTU sizes its arrays from the decoded data,
+not from ``NumberOfPoints``: :func:`check_vtu_inflation` measures what its compressed arrays inflate to.
 """
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import struct
 
 from .errors import MeshReadError
 
-__all__ = ["check_declared_counts"]
+__all__ = ["check_declared_counts", "check_vtu_inflation"]
 
 # --------------------------------------------------------------------------------------------------
 #: Numbers per item of a MEDIT block (each number takes at least 2 bytes: a digit and a separator).
@@ -168,3 +168,134 @@ def check_declared_counts(data: bytes, ext: str, name: str) -> None:
         elif count < 0 or count * least > len(data):
             raise MeshReadError(name, f"the file declares {count} items in {key}, more than its {len(data)} bytes "
                                       f"can hold (at least {least} bytes per item)")
+
+
+# --------------------------------------------------------------------------------------------------
+#: A compressed VTU may inflate to at most this many times its file size (or :data:`VTU_INFLATE_FLOOR`
+#: bytes, whichever is more). A 1M-tet solid's arrays compress 3-5x; zlib's own limit is ~1032x.
+VTU_INFLATE_RATIO = 64
+VTU_INFLATE_FLOOR = 64 << 20
+_VTK_FILE = re.compile(rb"<VTKFile\b([^>]*)>")
+_ATTRIBUTE = re.compile(rb"""([A-Za-z_]+)\s*=\s*["']([^"']*)["']""")
+_DATA_ARRAY = re.compile(rb"<DataArray\b([^>]*)>([^<]*)</DataArray>")
+_DATA_ARRAY_TAG = re.compile(rb"<DataArray\b([^>]*?)/?>")
+_APPENDED_DATA = re.compile(rb"<AppendedData\b([^>]*)>")
+_HEADER_TYPES = {b"UInt32": 4, b"UInt64": 8}
+_INFLATE_CHUNK = 1 << 22
+
+
+def _attributes(text: bytes) -> dict:
+    return {k: v for k, v in _ATTRIBUTE.findall(text)}
+
+
+class _Budget(Exception):
+    """Raised when the inflated bytes pass the budget."""
+
+
+def _inflate_count(compressor: bytes, block: bytes, budget: list) -> None:
+    """Inflate ``block`` in bounded chunks, discarding the output; subtract its size from ``budget[0]``."""
+    import lzma
+    import zlib
+
+    if compressor == b"vtkZLibDataCompressor":
+        d = zlib.decompressobj()
+        out = d.decompress(block, _INFLATE_CHUNK)
+        while True:
+            budget[0] -= len(out)
+            if budget[0] < 0:
+                raise _Budget
+            if not d.unconsumed_tail:
+                break
+            out = d.decompress(d.unconsumed_tail, _INFLATE_CHUNK)
+    else:  # vtkLZMADataCompressor
+        d = lzma.LZMADecompressor()
+        out = d.decompress(block, _INFLATE_CHUNK)
+        while True:
+            budget[0] -= len(out)
+            if budget[0] < 0:
+                raise _Budget
+            if d.eof or d.needs_input:
+                break
+            out = d.decompress(b"", _INFLATE_CHUNK)
+
+
+def _block_sizes(header: bytes, size: int, order: str):
+    """Compressed block sizes of a VTK compressed-array header (``[blocks, block size, last size, sizes...]``)."""
+    code = {4: "I", 8: "Q"}[size]
+    (blocks,) = struct.unpack_from(f"{order}{code}", header, 0)
+    return struct.unpack_from(f"{order}{blocks}{code}", header, 3 * size), 3 + blocks
+
+
+def _base64_array_blocks(text: bytes, size: int, order: str):
+    """The compressed blocks of one base64 array (its header encoded on its own, as VTK and meshio write it)."""
+    import base64
+
+    text = b"".join(text.split())
+    first = base64.b64decode(text[:4 * -(-size // 3)])
+    (blocks,) = struct.unpack_from(f"{order}{ {4: 'I', 8: 'Q'}[size] }", first, 0)
+    if blocks > len(text):
+        raise ValueError("more blocks than bytes")
+    header_chars = 4 * -(-((3 + blocks) * size) // 3)
+    sizes, _ = _block_sizes(base64.b64decode(text[:header_chars]), size, order)
+    data = base64.b64decode(text[header_chars:])
+    pos = 0
+    for s in sizes:
+        yield data[pos:pos + s]
+        pos += s
+
+
+def check_vtu_inflation(data: bytes, name: str) -> None:
+    """Refuse a compressed VTU whose arrays inflate past :data:`VTU_INFLATE_RATIO` x its size.
+
+    meshio inflates every block at once, with no bound (a 10 MB file of zlib-compressed zeros is 10 GB).
+    Here each block is inflated in 4 MB chunks whose output is discarded, so what the file really holds
+    is measured, whatever its headers declare. Files this walk cannot follow are left to meshio's parse.
+    """
+    top = _VTK_FILE.search(data)
+    if top is None:
+        return
+    attrs = _attributes(top.group(1))
+    compressor = attrs.get(b"compressor")
+    if compressor not in (b"vtkZLibDataCompressor", b"vtkLZMADataCompressor"):
+        return  # uncompressed arrays are bounded by the file; other compressors meshio does not read
+    size = _HEADER_TYPES.get(attrs.get(b"header_type", b"UInt32"))
+    if size is None:
+        return
+    order = ">" if attrs.get(b"byte_order") == b"BigEndian" else "<"
+    limit = max(VTU_INFLATE_RATIO * len(data), VTU_INFLATE_FLOOR)
+    budget = [limit]
+    appended = _APPENDED_DATA.search(data)
+    try:
+        for m in _DATA_ARRAY.finditer(data, 0, appended.start() if appended else len(data)):
+            if _attributes(m.group(1)).get(b"format") == b"binary":
+                for block in _base64_array_blocks(m.group(2), size, order):
+                    _inflate_count(compressor, block, budget)
+        if appended is not None:
+            start = data.index(b"_", appended.end()) + 1
+            raw = _attributes(appended.group(1)).get(b"encoding", b"raw") == b"raw"
+            end = data.rfind(b"</AppendedData>")
+            body = data[start:end if end > start else len(data)]
+            for m in _DATA_ARRAY_TAG.finditer(data, 0, appended.start()):
+                a = _attributes(m.group(1))
+                if a.get(b"format") != b"appended":
+                    continue
+                offset = int(a.get(b"offset", b"0"))
+                if raw:
+                    sizes, items = _block_sizes(body[offset:], size, order)
+                    pos = offset + items * size
+                    for s in sizes:
+                        _inflate_count(compressor, body[pos:pos + s], budget)
+                        pos += s
+                else:
+                    for block in _base64_array_blocks(body[offset:], size, order):
+                        _inflate_count(compressor, block, budget)
+    except _Budget:
+        raise MeshReadError(name, f"its compressed arrays inflate to more than {limit / 1e6:.0f} MB "
+                                  f"({VTU_INFLATE_RATIO}x the file's {len(data) / 1e6:.2f} MB; a 1M-tet solid's "
+                                  f"compress 3-5x): refused before decoding") from None
+    except (ValueError, struct.error, KeyError, IndexError, OverflowError, EOFError):
+        return  # meshio's own parse says what is wrong
+    except Exception as exc:  # zlib.error, lzma.LZMAError: corrupt data, left to meshio's message
+        if type(exc).__name__ in ("error", "LZMAError"):
+            return
+        raise

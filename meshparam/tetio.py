@@ -28,7 +28,7 @@ import numpy as np
 from .atomic import atomic_path
 from .errors import MeshParamError, MeshReadError, MeshValidationError
 from .io import _refuse_other_format
-from .tetcounts import check_declared_counts
+from .tetcounts import check_declared_counts, check_vtu_inflation
 
 __all__ = ["TET_FORMATS", "read_tet_mesh", "write_tet_mesh"]
 
@@ -104,6 +104,8 @@ def read_tet_mesh(path) -> tuple[np.ndarray, np.ndarray]:
         raise MeshReadError(name, f"cannot read {str(path)!r}: {exc.strerror or exc}") from None
     _refuse_other_format(data, ext, name)
     check_declared_counts(data, ext, name)
+    if ext == ".vtu":
+        check_vtu_inflation(data, name)
     said = io.StringIO()
     try:
         # meshio warns about skipped MEDIT keywords, and prints its own "Warning: ..." lines (rich, on

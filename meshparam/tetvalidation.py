@@ -18,13 +18,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
 from .errors import MeshParamError, MeshValidationError
 from .geometry import longest_edge_squared
 from .tetlaplacian import min_dihedral_angle, tet_volumes
-from .validation import _component_sizes, _duplicates, _plural, _size_list
+from .validation import _component_sizes, _duplicates, _plural, _size_list, graph_components
 from .validation import _inspect as _inspect_surface
 
 __all__ = ["TET_DEFECTS", "TET_FACES", "TetMeshInfo", "boundary_faces", "check_tet_mesh", "face_adjacent_tets",
@@ -353,11 +351,13 @@ def face_adjacent_tets(T) -> tuple[np.ndarray, np.ndarray]:
 def _components(group, order, m):
     """Components of the tets (rows of the face list are 4 per tet) linked through shared faces."""
     a, b = _face_links(group, order)
-    g = sp.coo_matrix((np.ones(a.size), (a, b)), shape=(m, m))
-    n_comp, lab = connected_components(g, directed=False)
+    lab = graph_components(m, a, b)
+    del a, b
+    sizes = np.bincount(lab, minlength=m)
+    sizes = np.sort(sizes[sizes > 0])[::-1]
+    n_comp = int(sizes.size)
     if n_comp <= 1:
         return n_comp, ""
-    sizes = np.sort(np.bincount(lab))[::-1]
     return n_comp, (f"{n_comp} connected components (tets joined through faces), expected 1 "
                     f"(tets per component: {_size_list(sizes)})")
 

@@ -15,8 +15,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
 from .errors import MeshParamError, MeshValidationError
 from .geometry import corner_angles, face_areas, longest_edge_squared, signed_volume
@@ -42,6 +40,8 @@ DEFECTS = (
 #: A face is degenerate when its area is at most this fraction of the mean face area, or when twice
 #: its area is at most this fraction of its longest edge squared (numerically collinear corners).
 DEGENERATE_AREA_RTOL = 1e-14
+#: Faces per block of the degenerate-face test (bounds its temporaries to a few MB).
+BLOCK_FACES = 1 << 18
 
 
 @dataclass(frozen=True)
@@ -218,7 +218,7 @@ def _inspect(V, F):
     repeated = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 2] == F[:, 0])
     defects += _degenerate(V, F, finite, repeated)
     face_id = np.flatnonzero(~repeated)  # repeated-index faces have no edge structure: leave them out
-    Ft = F[face_id]
+    Ft = F[face_id] if face_id.size < len(F) else F
     defects += _duplicates(Ft, face_id)
     topo = _edge_topology(Ft, face_id, n)
     defects += topo.pop("defects")
@@ -255,8 +255,12 @@ def _degenerate(V, F, finite, repeated):
     ok = finite[F].all(axis=1) & ~repeated
     if ok.any():
         Fo = F[ok] if not ok.all() else F
-        twice_area = 2.0 * face_areas(V, Fo)
-        longest2 = longest_edge_squared(V, Fo)
+        # in blocks: the corner coordinates of all faces at once are 10x the size of F
+        twice_area, longest2 = np.empty(len(Fo)), np.empty(len(Fo))
+        for a in range(0, len(Fo), BLOCK_FACES):
+            block = Fo[a:a + BLOCK_FACES]
+            twice_area[a:a + len(block)] = 2.0 * face_areas(V, block)
+            longest2[a:a + len(block)] = longest_edge_squared(V, block)
         zero[ok] = (twice_area <= DEGENERATE_AREA_RTOL * twice_area.mean()) | (
             twice_area <= DEGENERATE_AREA_RTOL * longest2)
     bad = np.flatnonzero(zero | repeated)
@@ -302,17 +306,19 @@ def _edge_topology(Ft, face_id, n):
     """Edge counts and the defects that follow from them (half-edge h = 3 f + k: F[f, k] -> F[f, k+1])."""
     tail = Ft.ravel()
     head = Ft[:, [1, 2, 0]].ravel()
+    forward = tail < head
     key = np.minimum(tail, head) * n + np.maximum(tail, head)
+    del head  # the half-edge arrays dominate the memory of a large mesh: each goes once it is used
     by_edge = np.argsort(key, kind="stable")  # half-edges grouped by edge, in half-edge order
+    if by_edge.size < 2**31:
+        by_edge = by_edge.astype(np.int32)
     ks = key[by_edge]
-    del key  # the half-edge arrays dominate the memory of a large mesh: each goes once it is used
+    del key
     first = np.r_[True, ks[1:] != ks[:-1]]
-    keys = ks[first]
-    counts = np.diff(np.r_[np.flatnonzero(first), ks.size])
+    starts = np.flatnonzero(first)
+    keys = ks[starts]
+    counts = np.diff(np.r_[starts, ks.size])
     del ks
-    edge_of = np.empty(first.size, dtype=np.int64)
-    edge_of[by_edge] = np.cumsum(first) - 1
-    del first
     elo, ehi = keys // n, keys % n
     defects = []
 
@@ -324,36 +330,38 @@ def _edge_topology(Ft, face_id, n):
                         f"edge ({elo[e]}, {ehi[e]}) shared by {counts[e]} faces{most})"))
     border = np.flatnonzero(counts == 1)
     if border.size:
-        g = sp.coo_matrix((np.ones(border.size), (elo[border], ehi[border])), shape=(n, n))
-        _, lab = connected_components(g, directed=False)
+        lab = graph_components(n, elo[border], ehi[border])
         loops = np.unique(lab[np.r_[elo[border], ehi[border]]]).size
         defects.append(("open_boundary", f"{_plural(loops, 'boundary loop')} ({_plural(border.size, 'boundary edge')})"))
 
-    forward = tail < head
-    n_forward = np.bincount(edge_of, weights=forward, minlength=keys.size).astype(np.int64)
+    n_forward = np.add.reduceat(forward[by_edge], starts, dtype=np.int64)
     twisted = np.flatnonzero((n_forward > 1) | (counts - n_forward > 1))
     if twisted.size:
         e = twisted[0]
-        start = int(np.cumsum(counts)[e] - counts[e])
+        start = int(starts[e])
         group = by_edge[start:start + counts[e]]
         same = group[forward[group] == (n_forward[e] > 1)][:2]
         f1, f2 = face_id[same // 3]
         defects.append(("inconsistent_orientation", f"{_plural(twisted.size, 'edge')} traversed in the same "
                         f"direction by two faces (first: edge ({elo[e]}, {ehi[e]}), faces {f1} and {f2})"))
 
-    if not (over.size or border.size or twisted.size):
-        fans = _fans_of_closed_manifold(Ft, tail, edge_of, by_edge, n)
+    n_edges = int(keys.size)
+    closed = not (over.size or border.size or twisted.size)
+    del keys, elo, ehi, counts, n_forward, starts
+    if closed:
+        del first, forward
+        fans = _fans_of_closed_manifold(Ft, tail, by_edge, n)
     else:
-        fans = _fans(Ft, tail, head, edge_of, by_edge, n)
+        fans = _fans(Ft, tail, forward, first, by_edge, n)
     pinched = np.flatnonzero(fans > 1)
     if pinched.size:
         v = pinched[0]
         defects.append(("non_manifold_vertex", f"{_plural(pinched.size, 'pinched vertex', 'pinched vertices')} "
                         f"whose faces form more than one fan (first: vertex {v}, {fans[v]} fans)"))
-    return {"defects": defects, "n_edges": int(keys.size)}
+    return {"defects": defects, "n_edges": n_edges}
 
 
-def _fans_of_closed_manifold(Ft, tail, edge_of, by_edge, n):
+def _fans_of_closed_manifold(Ft, tail, by_edge, n):
     """Fans per vertex where every edge has two faces traversing it in opposite directions.
 
     Then each corner has exactly one successor around its vertex: the corner, at the same vertex, of the
@@ -381,31 +389,72 @@ def _fans_of_closed_manifold(Ft, tail, edge_of, by_edge, n):
     return np.bincount(tail[label == h], minlength=n)
 
 
-def _fans(Ft, tail, head, edge_of, by_edge, n):
-    """Fans per vertex of any edge structure (connected components of the corner graph)."""
+def _fans(Ft, tail, forward, first, by_edge, n):
+    """Fans per vertex of any edge structure (connected components of the corner graph).
+
+    ``forward``: half-edge h runs from its lower to its higher vertex; ``first``: ``by_edge[i]`` starts a
+    new edge (``by_edge[i - 1]`` is of another)."""
     m = len(Ft)
+    index = np.int32 if 3 * m < 2**31 else np.int64
     # Fans: corners (3 f + k, at vertex F[f, k]) are linked across every edge they share with the next
     # face of the same edge; a vertex whose corners fall into several components is pinched.
-    corner_next = (np.arange(3 * m) // 3) * 3 + (np.arange(3 * m) % 3 + 1) % 3
-    at_lo = np.where(tail < head, np.arange(3 * m), corner_next)
-    at_hi = np.where(tail < head, corner_next, np.arange(3 * m))
-    a, b = by_edge[:-1], by_edge[1:]
-    link = edge_of[a] == edge_of[b]
-    a, b = a[link], b[link]
-    rows = np.r_[at_lo[a], at_hi[a]]
-    cols = np.r_[at_lo[b], at_hi[b]]
-    g = sp.coo_matrix((np.ones(rows.size), (rows, cols)), shape=(3 * m, 3 * m))
-    n_fans, fan = connected_components(g, directed=False)
-    pairs = np.unique(tail * n_fans + fan)
-    return np.bincount(pairs // n_fans, minlength=n)
+    h = np.arange(3 * m, dtype=index)
+    corner_next = h - h % 3 + (h % 3 + 1) % 3
+    at_lo = np.where(forward, h, corner_next)
+    at_hi = np.where(forward, corner_next, h)
+    del corner_next
+    link = np.flatnonzero(~first[1:])  # by_edge[i] and by_edge[i + 1] are half-edges of one edge
+    a, b = by_edge[link], by_edge[link + 1]
+    del link
+    fan = graph_components(3 * m, np.concatenate([at_lo[a], at_hi[a]]), np.concatenate([at_lo[b], at_hi[b]]))
+    del a, b, at_lo, at_hi
+    # each fan is labelled by its smallest corner, which lies at the fan's vertex
+    return np.bincount(tail[fan == h], minlength=n)
 
 
 def _component_sizes(F, n):
-    """Faces per vertex-connected component of ``F``, largest first."""
-    g = sp.coo_matrix((np.ones(F.size), (F.ravel(), F[:, [1, 2, 0]].ravel())), shape=(n, n))
-    _, lab = connected_components(g, directed=False)
-    _, sizes = np.unique(lab[F[:, 0]], return_counts=True)
-    return np.sort(sizes)[::-1]
+    """Faces per vertex-connected component of ``F`` (triangles or tets), largest first."""
+    # the corners of an element are connected through the chain F[:, 0] - F[:, 1] - ... - F[:, c-1]
+    c, m = F.shape[1], len(F)
+    u = np.empty((c - 1) * m, dtype=np.int32 if n < 2**31 else np.int64)
+    v = np.empty_like(u)
+    for a in range(c - 1):
+        u[a * m:(a + 1) * m], v[a * m:(a + 1) * m] = F[:, a], F[:, a + 1]
+    lab = graph_components(n, u, v)
+    del u, v
+    sizes = np.bincount(lab[F[:, 0]], minlength=n)
+    return np.sort(sizes[sizes > 0])[::-1]
+
+
+def graph_components(n: int, u, v) -> np.ndarray:
+    """Component labels of the undirected graph on ``n`` nodes with the edges ``(u[i], v[i])``.
+
+    Every node is labelled by the smallest node of its component. Each round the roots hook onto the
+    smallest root across their edges (``np.minimum.at``) and pointer jumping compresses the labels; a
+    component with an edge to another merges every round, so there are O(log n) rounds. Unlike
+    ``scipy.sparse.csgraph.connected_components`` it builds no float64 CSR matrix and transpose: int32
+    arrays of the edges' size (the corner graph of a 1.6M-face surface: 480 MB -> about 130 MB).
+    """
+    index = np.int32 if n < 2**31 else np.int64
+    label = np.arange(n, dtype=index)
+    u = np.asarray(u, dtype=index)
+    v = np.asarray(v, dtype=index)
+    while u.size:
+        lu, lv = label[u], label[v]
+        keep = lu != lv
+        if not keep.any():
+            break
+        lo, hi = np.minimum(lu[keep], lv[keep]), np.maximum(lu[keep], lv[keep])
+        del lu, lv
+        np.minimum.at(label, hi, lo)
+        del lo, hi
+        while True:
+            nxt = label[label]
+            if np.array_equal(nxt, label):
+                break
+            label = nxt
+        u, v = u[keep], v[keep]  # an edge inside one component stays there
+    return label
 
 
 def _size_list(sizes):

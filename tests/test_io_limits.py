@@ -251,3 +251,68 @@ def test_gmsh_node_data_beyond_the_file_is_refused(tmp_path):
     path.write_text(path.read_text() + f'$NodeData\n1\n"x"\n1\n0.0\n3\n0\n1\n{TERA}\n1 0\n$EndNodeData\n')
     with pytest.raises(MeshReadError, match=rf"declares {TERA} items in \$NodeData"):
         read_tet_mesh(path)
+
+
+def _compressed_vtu(V, T, *, appended: bool, extra: bytes | None = None, compressor: str = "zlib") -> bytes:
+    """A VTU of ``V``, ``T`` with compressed arrays (one block each), inline base64 or appended raw;
+    ``extra`` the raw bytes of one more point-data array (``UInt8``)."""
+    import base64
+    import lzma
+    import struct
+    import zlib
+
+    pack = zlib.compress if compressor == "zlib" else lzma.compress
+    name = {"zlib": "vtkZLibDataCompressor", "lzma": "vtkLZMADataCompressor"}[compressor]
+    arrays = [("Points", "Float64", 3, np.ascontiguousarray(V, "<f8").tobytes(), "Points"),
+              ("connectivity", "Int64", 1, np.ascontiguousarray(T, "<i8").tobytes(), "Cells"),
+              ("offsets", "Int64", 1, (4 * np.arange(1, len(T) + 1)).astype("<i8").tobytes(), "Cells"),
+              ("types", "UInt8", 1, np.full(len(T), 10, "u1").tobytes(), "Cells")]
+    if extra is not None:
+        arrays.append(("z", "UInt8", 1, extra, "PointData"))
+    body, sections = b"", {"Points": [], "Cells": [], "PointData": []}
+    for label, kind, comps, raw, where in arrays:
+        block = pack(raw)
+        header = struct.pack("<4I", 1, len(raw), len(raw), len(block))
+        attrs = f'type="{kind}" Name="{label}" NumberOfComponents="{comps}"'
+        if appended:
+            sections[where].append(f'<DataArray {attrs} format="appended" offset="{len(body)}"/>')
+            body += header + block
+        else:
+            text = (base64.b64encode(header) + base64.b64encode(block)).decode()
+            sections[where].append(f'<DataArray {attrs} format="binary">\n{text}\n</DataArray>')
+    xml = (f'<?xml version="1.0"?>\n<VTKFile type="UnstructuredGrid" version="0.1" byte_order="LittleEndian" '
+           f'header_type="UInt32" compressor="{name}">\n<UnstructuredGrid>\n'
+           f'<Piece NumberOfPoints="{len(V)}" NumberOfCells="{len(T)}">\n'
+           f'<Points>\n{"".join(sections["Points"])}\n</Points>\n<Cells>\n{"".join(sections["Cells"])}\n</Cells>\n'
+           + (f'<PointData>\n{"".join(sections["PointData"])}\n</PointData>\n' if sections["PointData"] else "")
+           + '</Piece>\n</UnstructuredGrid>\n').encode()
+    if appended:
+        xml += b'<AppendedData encoding="raw">\n_' + body + b"\n</AppendedData>\n"
+    return xml + b"</VTKFile>\n"
+
+
+@pytest.mark.parametrize("appended,compressor", [(False, "zlib"), (False, "lzma"), (True, "zlib")])
+def test_a_compressed_vtu_reads_and_a_decompression_bomb_is_refused(tmp_path, appended, compressor):
+    V, T = cube_grid(2)
+    ok = tmp_path / "ok.vtu"
+    ok.write_bytes(_compressed_vtu(V, T, appended=appended, compressor=compressor,
+                                   extra=np.arange(len(V), dtype="u1").tobytes()))
+    V2, T2 = read_tet_mesh(ok)
+    np.testing.assert_array_equal(T2, T)
+    np.testing.assert_array_equal(V2, V)
+    # 80 MB of zeros compress to ~80 KB: 1000x the file, past the 64x bound (and its 64 MB floor)
+    bomb = tmp_path / "bomb.vtu"
+    bomb.write_bytes(_compressed_vtu(V, T, appended=appended, compressor=compressor, extra=bytes(80 << 20)))
+    assert bomb.stat().st_size < 1 << 20
+    with pytest.raises(MeshReadError, match=r"bomb\.vtu.*inflate to more than 67 MB \(64x the file"):
+        read_tet_mesh(bomb)
+
+
+def test_the_cli_refuses_a_vtu_bomb_with_exit_3_and_writes_nothing(tmp_path, capsys):
+    V, T = cube_grid(2)
+    bomb = tmp_path / "bomb.vtu"
+    bomb.write_bytes(_compressed_vtu(V, T, appended=True, extra=bytes(80 << 20)))
+    out = tmp_path / "out.vtu"
+    assert main(["ball", str(bomb), str(out)]) == 3
+    assert "inflate to more than" in capsys.readouterr().err
+    assert not out.exists()

@@ -6,10 +6,12 @@ from pathlib import Path
 import igl
 import numpy as np
 import pytest
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 
 from meshparam.errors import MeshParamError, MeshValidationError
 from meshparam.io import read_surface
-from meshparam.validation import DEFECTS, SurfaceInfo, check_surface, validate_surface
+from meshparam.validation import DEFECTS, SurfaceInfo, check_surface, graph_components, validate_surface
 
 from conftest import MESHES, icosphere, needs_meshes
 
@@ -367,8 +369,53 @@ def test_fan_count_by_pointer_doubling_equals_connected_components(case):
     tail, head = F.ravel(), F[:, [1, 2, 0]].ravel()
     key = np.minimum(tail, head) * n + np.maximum(tail, head)
     by_edge = np.argsort(key, kind="stable")
-    _, edge_of = np.unique(key, return_inverse=True)
-    fast = val._fans_of_closed_manifold(F, tail, edge_of.ravel(), by_edge, n)
-    slow = val._fans(F, tail, head, edge_of.ravel(), by_edge, n)
+    ks = key[by_edge]
+    first = np.r_[True, ks[1:] != ks[:-1]]
+    fast = val._fans_of_closed_manifold(F, tail, by_edge, n)
+    slow = val._fans(F, tail, tail < head, first, by_edge, n)
     assert np.array_equal(fast, slow)
+    # and the general path against SciPy's connected components of the same corner graph
+    corners = np.arange(3 * len(F))
+    nxt = corners - corners % 3 + (corners % 3 + 1) % 3
+    lo, hi = np.where(tail < head, corners, nxt), np.where(tail < head, nxt, corners)
+    link = np.flatnonzero(~first[1:])
+    a, b = by_edge[link], by_edge[link + 1]
+    g = sp.coo_matrix((np.ones(2 * a.size), (np.r_[lo[a], hi[a]], np.r_[lo[b], hi[b]])), shape=(3 * len(F),) * 2)
+    k, lab = connected_components(g, directed=False)
+    assert np.array_equal(slow, np.bincount(np.unique(tail * k + lab) // k, minlength=n))
     assert (fast > 1).sum() == (0 if case == "icosphere" else 1)
+
+
+def test_graph_components_partition_as_scipy_and_label_by_the_smallest_node():
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        n = int(rng.integers(1, 200))
+        m = int(rng.integers(0, 3 * n))
+        u, v = rng.integers(0, n, m), rng.integers(0, n, m)
+        lab = graph_components(n, u, v)
+        k, ref = connected_components(sp.coo_matrix((np.ones(m), (u, v)), shape=(n, n)), directed=False)
+        # the same partition (labels map one to one), each labelled by its smallest node
+        assert len(np.unique(np.c_[lab, ref], axis=0)) == k == np.unique(lab).size
+        first = np.full(k, n)
+        np.minimum.at(first, ref, np.arange(n))
+        assert np.array_equal(lab, first[ref])
+    # a long path with shuffled node numbers: one component
+    perm = rng.permutation(100_000)
+    assert np.all(graph_components(perm.size, perm[:-1], perm[1:]) == 0)
+
+
+def test_validating_a_surface_with_a_hole_holds_a_few_times_its_arrays():
+    # the open-boundary path (the general corner graph) held 13x the input arrays with SciPy's float64
+    # CSR graphs; issue 15's bound is "a few times the input"
+    import tracemalloc
+
+    V, F = icosphere(6)
+    F = F[1:].astype(np.int64)  # one face removed: a hole of 3 edges
+    tracemalloc.start()
+    try:
+        found = check_surface(V, F)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert [d for d, _ in found] == ["open_boundary"]
+    assert peak < 7 * (V.nbytes + F.nbytes)
