@@ -259,11 +259,12 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
     # nearly every vertex on the boundary (octopus_low_tet: 8 of 452 inside): the tets' volumes are the
     # boundary map's; the untangling's barrier descent is needed, its local damping is not
     boundary_bound = n - bverts.size < 0.05 * n
-    # the L-BFGS lets the boundary glide afterwards: a rougher boundary map serves where most vertices are
-    # interior, not where the boundary map sets nearly every tet (octopus_low_tet: 3 steps leave 103
-    # inverted tets whose untangling takes 16 s)
+    # the L-BFGS lets the boundary glide afterwards: a rougher boundary map serves wherever vertices are
+    # inside, not where the boundary map sets nearly every tet (octopus_low_tet: 3 steps leave 103
+    # inverted tets whose untangling takes 16 s); 3 steps on cat_16k_tet (80 % on the boundary): the boundary
+    # map 3.9 s -> 2.5 s, D 0.0057 -> 0.0052 (docs/decisions.md D11)
     boundary_kw = {"max_iterations": BOUNDARY_GN_ITERATIONS} if (
-        method in ("refined", "fast") and boundary_method == "refined" and bverts.size < 0.5 * n) else {}
+        method in ("refined", "fast") and boundary_method == "refined" and not boundary_bound) else {}
     # without the SEM's barrier L-BFGS stage: its boundaries raised D on every corpus solid (slug 0.0055 ->
     # 0.087, cat 0.0031 -> 0.0093) and left the octopus more tets inverted (docs/decisions.md D10)
     sphere = spherical_area_preserving_map(Vn[bverts], Fb_local, method=boundary_method, **boundary_kw,
