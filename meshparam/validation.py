@@ -274,8 +274,9 @@ def _degenerate(V, F, finite, repeated):
 
 def _repeated_rows(A):
     """Rows of ``A`` whose vertex set repeats an earlier row's: (later rows, their first copy, sorted A)."""
-    S = np.sort(A, axis=1)
-    top = int(S.max()) + 1 if S.size else 1
+    top = int(A.max()) + 1 if A.size else 1
+    S = A.astype(np.int32 if top < 2**31 else np.int64)  # a copy (int32: half the memory), sorted in place
+    S.sort(axis=1)
     if top ** S.shape[1] < 2 ** 62:  # one int64 key per row: a 1-D sort instead of a lexsort
         key = S[:, 0].astype(np.int64)
         for c in range(1, S.shape[1]):
