@@ -9,8 +9,10 @@ not from ``NumberOfPoints``: :func:`check_vtu_inflation` measures what its compr
 """
 from __future__ import annotations
 
+import lzma
 import re
 import struct
+import zlib
 
 from .errors import MeshReadError
 
@@ -172,7 +174,7 @@ def check_declared_counts(data: bytes, ext: str, name: str) -> None:
 
 # --------------------------------------------------------------------------------------------------
 #: A compressed VTU may inflate to at most this many times its file size (or :data:`VTU_INFLATE_FLOOR`
-#: bytes, whichever is more). A 1M-tet solid's arrays compress 3-5x; zlib's own limit is ~1032x.
+#: bytes, whichever is more). A 750K-tet cube's arrays compress 6.7x; zlib's own limit is ~1032x.
 VTU_INFLATE_RATIO = 64
 VTU_INFLATE_FLOOR = 64 << 20
 _VTK_FILE = re.compile(rb"<VTKFile\b([^>]*)>")
@@ -181,6 +183,7 @@ _DATA_ARRAY = re.compile(rb"<DataArray\b([^>]*)>([^<]*)</DataArray>")
 _DATA_ARRAY_TAG = re.compile(rb"<DataArray\b([^>]*?)/?>")
 _APPENDED_DATA = re.compile(rb"<AppendedData\b([^>]*)>")
 _HEADER_TYPES = {b"UInt32": 4, b"UInt64": 8}
+_HEADER_TYPES_CODE = {4: "I", 8: "Q"}
 _INFLATE_CHUNK = 1 << 22
 
 
@@ -188,42 +191,29 @@ def _attributes(text: bytes) -> dict:
     return {k: v for k, v in _ATTRIBUTE.findall(text)}
 
 
-class _Budget(Exception):
-    """Raised when the inflated bytes pass the budget."""
-
-
-def _inflate_count(compressor: bytes, block: bytes, budget: list) -> None:
-    """Inflate ``block`` in bounded chunks, discarding the output; subtract its size from ``budget[0]``."""
-    import lzma
-    import zlib
-
+def _inflated_chunks(compressor: bytes, block: bytes):
+    """The inflated bytes of one compressed ``block``, in chunks of at most :data:`_INFLATE_CHUNK`."""
     if compressor == b"vtkZLibDataCompressor":
         d = zlib.decompressobj()
-        out = d.decompress(block, _INFLATE_CHUNK)
-        while True:
-            budget[0] -= len(out)
-            if budget[0] < 0:
-                raise _Budget
-            if not d.unconsumed_tail:
-                break
-            out = d.decompress(d.unconsumed_tail, _INFLATE_CHUNK)
+        yield d.decompress(block, _INFLATE_CHUNK)
+        while d.unconsumed_tail:
+            yield d.decompress(d.unconsumed_tail, _INFLATE_CHUNK)
     else:  # vtkLZMADataCompressor
         d = lzma.LZMADecompressor()
-        out = d.decompress(block, _INFLATE_CHUNK)
-        while True:
-            budget[0] -= len(out)
-            if budget[0] < 0:
-                raise _Budget
-            if d.eof or d.needs_input:
-                break
-            out = d.decompress(b"", _INFLATE_CHUNK)
+        yield d.decompress(block, _INFLATE_CHUNK)
+        while not (d.eof or d.needs_input):
+            yield d.decompress(b"", _INFLATE_CHUNK)
+
+
+def _block_count(header: bytes, size: int, order: str) -> int:
+    """The first field of a VTK compressed-array header: its number of blocks."""
+    return struct.unpack_from(f"{order}{_HEADER_TYPES_CODE[size]}", header, 0)[0]
 
 
 def _block_sizes(header: bytes, size: int, order: str):
     """Compressed block sizes of a VTK compressed-array header (``[blocks, block size, last size, sizes...]``)."""
-    code = {4: "I", 8: "Q"}[size]
-    (blocks,) = struct.unpack_from(f"{order}{code}", header, 0)
-    return struct.unpack_from(f"{order}{blocks}{code}", header, 3 * size), 3 + blocks
+    blocks = _block_count(header, size, order)
+    return struct.unpack_from(f"{order}{blocks}{_HEADER_TYPES_CODE[size]}", header, 3 * size), 3 + blocks
 
 
 def _base64_array_blocks(text: bytes, size: int, order: str):
@@ -231,8 +221,7 @@ def _base64_array_blocks(text: bytes, size: int, order: str):
     import base64
 
     text = b"".join(text.split())
-    first = base64.b64decode(text[:4 * -(-size // 3)])
-    (blocks,) = struct.unpack_from(f"{order}{ {4: 'I', 8: 'Q'}[size] }", first, 0)
+    blocks = _block_count(base64.b64decode(text[:4 * -(-size // 3)]), size, order)
     if blocks > len(text):
         raise ValueError("more blocks than bytes")
     header_chars = 4 * -(-((3 + blocks) * size) // 3)
@@ -263,39 +252,44 @@ def check_vtu_inflation(data: bytes, name: str) -> None:
         return
     order = ">" if attrs.get(b"byte_order") == b"BigEndian" else "<"
     limit = max(VTU_INFLATE_RATIO * len(data), VTU_INFLATE_FLOOR)
-    budget = [limit]
     appended = _APPENDED_DATA.search(data)
-    try:
+
+    def blocks():
         for m in _DATA_ARRAY.finditer(data, 0, appended.start() if appended else len(data)):
             if _attributes(m.group(1)).get(b"format") == b"binary":
-                for block in _base64_array_blocks(m.group(2), size, order):
-                    _inflate_count(compressor, block, budget)
-        if appended is not None:
-            start = data.index(b"_", appended.end()) + 1
-            raw = _attributes(appended.group(1)).get(b"encoding", b"raw") == b"raw"
-            end = data.rfind(b"</AppendedData>")
-            body = data[start:end if end > start else len(data)]
-            for m in _DATA_ARRAY_TAG.finditer(data, 0, appended.start()):
-                a = _attributes(m.group(1))
-                if a.get(b"format") != b"appended":
-                    continue
-                offset = int(a.get(b"offset", b"0"))
-                if raw:
-                    sizes, items = _block_sizes(body[offset:], size, order)
-                    pos = offset + items * size
-                    for s in sizes:
-                        _inflate_count(compressor, body[pos:pos + s], budget)
-                        pos += s
-                else:
-                    for block in _base64_array_blocks(body[offset:], size, order):
-                        _inflate_count(compressor, block, budget)
-    except _Budget:
-        raise MeshReadError(name, f"its compressed arrays inflate to more than {limit / 1e6:.0f} MB "
-                                  f"({VTU_INFLATE_RATIO}x the file's {len(data) / 1e6:.2f} MB; a 1M-tet solid's "
-                                  f"compress 3-5x): refused before decoding") from None
-    except (ValueError, struct.error, KeyError, IndexError, OverflowError, EOFError):
-        return  # meshio's own parse says what is wrong
-    except Exception as exc:  # zlib.error, lzma.LZMAError: corrupt data, left to meshio's message
-        if type(exc).__name__ in ("error", "LZMAError"):
+                yield from _base64_array_blocks(m.group(2), size, order)
+        if appended is None:
             return
-        raise
+        start = data.index(b"_", appended.end()) + 1
+        raw = _attributes(appended.group(1)).get(b"encoding", b"raw") == b"raw"
+        end = data.rfind(b"</AppendedData>")
+        body = data[start:end if end > start else len(data)]
+        for m in _DATA_ARRAY_TAG.finditer(data, 0, appended.start()):
+            a = _attributes(m.group(1))
+            if a.get(b"format") != b"appended":
+                continue
+            offset = int(a.get(b"offset", b"0"))
+            if not raw:
+                yield from _base64_array_blocks(body[offset:], size, order)
+                continue
+            sizes, items = _block_sizes(body[offset:], size, order)
+            pos = offset + items * size
+            for s in sizes:
+                yield body[pos:pos + s]
+                pos += s
+
+    left = limit
+    try:
+        for block in blocks():
+            for chunk in _inflated_chunks(compressor, block):
+                left -= len(chunk)
+                if left < 0:
+                    break
+            if left < 0:
+                break
+    except (ValueError, struct.error, KeyError, IndexError, OverflowError, EOFError, zlib.error, lzma.LZMAError):
+        return  # corrupt or unexpected layout: meshio's own parse says what is wrong
+    if left < 0:
+        raise MeshReadError(name, f"its compressed arrays inflate to more than {limit / 1e6:.0f} MB "
+                                  f"({VTU_INFLATE_RATIO}x the file's {len(data) / 1e6:.2f} MB; a 750K-tet "
+                                  f"solid's compress 6.7x): refused before decoding")

@@ -127,29 +127,28 @@ def test_energy_is_zero_for_a_volume_preserving_map_and_infinite_when_inverted()
     assert BarrierVolumeEnergy(T, Fb, boundary, vol, area)(X.ravel()) == (np.inf, None)
 
 
-def test_lbfgs_with_the_exact_inverse_as_metric_solves_a_quadratic_at_once():
-    rng = np.random.default_rng(0)
+def _quadratic(seed):
+    """``(fun, A^-1, minimiser)`` of ``x.A.x / 2 - b.x`` with a random SPD ``A`` (30 x 30)."""
+    rng = np.random.default_rng(seed)
     M = rng.standard_normal((30, 30))
     A = M @ M.T + 30 * np.eye(30)
     b = rng.standard_normal(30)
-    fun = lambda x: (0.5 * x @ A @ x - b @ x, A @ x - b)  # noqa: E731
-    Ainv = np.linalg.inv(A)
+    return (lambda x: (0.5 * x @ A @ x - b @ x, A @ x - b)), np.linalg.inv(A), np.linalg.solve(A, b)
+
+
+def test_lbfgs_with_the_exact_inverse_as_metric_solves_a_quadratic_at_once():
+    fun, Ainv, xmin = _quadratic(0)
     x, info = preconditioned_lbfgs(fun, np.zeros(30), lambda v: Ainv @ v, iterations=2, rel_tolerance=0.0)
     # the first step is scaled down (first_step), the second, with gamma = 1, lands on the minimum
     assert info["iterations"] == 2
-    np.testing.assert_allclose(x, np.linalg.solve(A, b), atol=1e-9)
+    np.testing.assert_allclose(x, xmin, atol=1e-9)
     # with the identity as metric it needs many more iterations for the same accuracy
     x2, info2 = preconditioned_lbfgs(fun, np.zeros(30), lambda v: v, iterations=3, rel_tolerance=0.0)
-    assert np.abs(x2 - np.linalg.solve(A, b)).max() > 1e-6
+    assert np.abs(x2 - xmin).max() > 1e-6
 
 
 def test_a_refreshed_metric_replaces_the_old_one_and_its_kept_pairs():
-    rng = np.random.default_rng(1)
-    M = rng.standard_normal((30, 30))
-    A = M @ M.T + 30 * np.eye(30)
-    b = rng.standard_normal(30)
-    fun = lambda x: (0.5 * x @ A @ x - b @ x, A @ x - b)  # noqa: E731
-    Ainv = np.linalg.inv(A)
+    fun, Ainv, xmin = _quadratic(1)
     calls = []
 
     def refresh(it, x):
@@ -160,24 +159,30 @@ def test_a_refreshed_metric_replaces_the_old_one_and_its_kept_pairs():
     # and gamma = s.y / y.K^-1 y = 1, so the next step lands on the minimum
     x, info = preconditioned_lbfgs(fun, np.zeros(30), lambda v: v, iterations=4, rel_tolerance=0.0, refresh=refresh)
     assert calls == [1, 2, 3, 4]
-    np.testing.assert_allclose(x, np.linalg.solve(A, b), atol=1e-8)
+    np.testing.assert_allclose(x, xmin, atol=1e-8)
     x2, _ = preconditioned_lbfgs(fun, np.zeros(30), lambda v: v, iterations=4, rel_tolerance=0.0)
-    assert np.abs(x2 - np.linalg.solve(A, b)).max() > 1e-6
+    assert np.abs(x2 - xmin).max() > 1e-6
 
 
-def test_a_refused_trial_is_refused_on_its_determinants_alone():
+def test_a_refused_trial_is_refused_on_its_determinants_alone(monkeypatch):
+    import meshparam.maps.volume_lbfgs as vl
+
     Vn, T, Fb, boundary, vol, area = _setup()
     U = _squeezed(Vn, boundary)
     energy = BarrierVolumeEnergy(T, Fb, boundary, vol, area)
-    E, G = energy(U.ravel())
+    x = U.ravel()
+    E, G = energy(x)
     assert np.isfinite(E) and G.shape == (U.size,)
+    gradient_terms = []
+    real = vl._tet_gradients
+    monkeypatch.setattr(vl, "_tet_gradients", lambda *a: gradient_terms.append(1) or real(*a))
     X = U.copy()
     X[np.flatnonzero(~boundary)[0]] += 5.0
     assert energy(X.ravel()) == (np.inf, None)
-    assert energy._last[0] is not X.ravel()  # the refused trial did not replace the last admissible one
-    # the admissible evaluation after it is the same as before
+    assert gradient_terms == [] and energy._last[0] is x  # no gradient work; the last admissible point kept
+    # the admissible evaluation after it is the same as before, its gradient terms computed once
     E2, G2 = energy(U.ravel())
-    assert E2 == E and np.array_equal(G2, G)
+    assert E2 == E and np.array_equal(G2, G) and gradient_terms == [1]
 
 
 def test_refinement_lowers_the_energy_keeps_the_map_bijective_and_the_boundary_on_the_sphere():

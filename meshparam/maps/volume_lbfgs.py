@@ -73,17 +73,18 @@ def pull_back(G: np.ndarray, X: np.ndarray, on_sphere: np.ndarray, norm: np.ndar
     return G
 
 
-def _tet_terms(X: np.ndarray, TT: np.ndarray):
-    """Signed volumes of the tets ``TT`` (4, k) and 6 x the volume gradients at their corners 1-3."""
+def _tet_volumes(X: np.ndarray, TT: np.ndarray):
+    """Signed volumes of the tets ``TT`` (4, k), with their edges from corner 0 and 6 x the volume
+    gradient at corner 1 (for :func:`_tet_gradients`)."""
     d1, d2, d3 = corner_edges(element_columns(X, TT))
-    g1, g2, g3 = cross_columns(d2, d3), cross_columns(d3, d1), cross_columns(d1, d2)
-    return dot_columns(d1, g1) / 6.0, (g1, g2, g3)
+    g1 = cross_columns(d2, d3)
+    return dot_columns(d1, g1) / 6.0, (d1, d2, d3), g1
 
 
-def _tet_volumes(X: np.ndarray, TT: np.ndarray) -> np.ndarray:
-    """Signed volumes of the tets ``TT`` (4, k)."""
-    d1, d2, d3 = corner_edges(element_columns(X, TT))
-    return dot_columns(d1, cross_columns(d2, d3)) / 6.0
+def _tet_gradients(edges, g1):
+    """6 x the volume gradients at corners 1-3 of the tets of :func:`_tet_volumes`."""
+    d1, d2, d3 = edges
+    return g1, cross_columns(d3, d1), cross_columns(d1, d2)
 
 
 def _tet_gradient(n: int, rows: np.ndarray, grads, dv: np.ndarray) -> np.ndarray:
@@ -192,7 +193,7 @@ class BarrierVolumeEnergy:
             vol = self._last[1]
         else:
             X, _ = self.positions(x)
-            vol = np.concatenate(self._map(lambda chunk: _tet_terms(X, chunk[0])[0], self._chunks))
+            vol = np.concatenate(self._map(lambda chunk: _tet_volumes(X, chunk[0])[0], self._chunks))
         b = np.bincount(self._all_rows, weights=np.tile(vol, 4), minlength=self.boundary.size) / vol.sum()
         return 0.25 * float(np.abs(self._a - b).sum())
 
@@ -205,13 +206,16 @@ class BarrierVolumeEnergy:
         h0 = cross_columns(q[1], q[2])
         det = dot_columns(q[0], h0) / 6.0
         # a refused trial (a folded face or an inverted tet) costs only its determinants: most trials
-        # the line search refuses are refused here
-        if not (det > 0).all() or not all(self._map(lambda chunk: bool((_tet_volumes(X, chunk[0]) > 0).all()),
-                                                    self._chunks)):
+        # the line search refuses are refused here, before the gradient terms
+        if not (det > 0).all():
+            return np.inf, None
+        checks = self._map(lambda chunk: _tet_volumes(X, chunk[0]), self._chunks)
+        if not all((v > 0).all() for v, _, _ in checks):
             return np.inf, None
         h1, h2 = cross_columns(q[2], q[0]), cross_columns(q[0], q[1])
-        parts = self._map(lambda chunk: _tet_terms(X, chunk[0]), self._chunks)
-        vol = np.concatenate([v for v, _ in parts]) if len(parts) > 1 else parts[0][0]
+        grads = self._map(lambda check: _tet_gradients(check[1], check[2]), checks)
+        vol = np.concatenate([v for v, _, _ in checks]) if len(checks) > 1 else checks[0][0]
+        del checks
         self._last = (x, vol)
         w, c, lam = self.w, self.c, self.face_weight
         total, cone = vol.sum(), det.sum()
@@ -239,9 +243,9 @@ class BarrierVolumeEnergy:
                 E += self.star_weight * float(0.25 * a @ (ls * ls))
                 cs = 0.5 * a * ls / b
             dv += self.star_weight * (cs[self._TT].sum(axis=0) / total - (cs @ Nf) / total ** 2) / 6.0
-        grads = self._map(lambda part, chunk, rows: _tet_gradient(n, rows, part[1], dv[chunk[1]]),
-                          parts, self._chunks, self._rows)
-        G = grads[0] if len(grads) == 1 else np.sum(grads, axis=0)
+        parts = self._map(lambda grad, chunk, rows: _tet_gradient(n, rows, grad, dv[chunk[1]]),
+                          grads, self._chunks, self._rows)
+        G = parts[0] if len(parts) == 1 else np.sum(parts, axis=0)
         for a in range(3):
             face = np.concatenate([h0[a] * df, h1[a] * df, h2[a] * df])
             G[:, a] += np.bincount(self._face_rows, weights=face, minlength=n)
