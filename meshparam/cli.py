@@ -234,6 +234,11 @@ def build_parser() -> argparse.ArgumentParser:
     from .cli_apps import add_subcommands as add_app_subcommands
 
     add_app_subcommands(sub, parents=[common])
+
+    # many meshes on Dask distributed (meshparam.cli_batch)
+    from .cli_batch import add_subcommands as add_batch_subcommands
+
+    add_batch_subcommands(sub, parents=[common])
     return parser
 
 
@@ -277,7 +282,12 @@ def main(argv=None) -> int:
     """
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
+        # unknown options are the job options of ``batch``; anywhere else they are an error
+        args, extra = parser.parse_known_args(argv)
+        if extra and getattr(args, "command", None) != "batch":
+            parser.error(f"unrecognized arguments: {' '.join(extra)}")
+        if extra:
+            args.job_options = extra
     except SystemExit as exc:  # argparse: --help/--version give 0, errors give 2
         return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
     debug = getattr(args, "debug", False) or os.environ.get("MESHPARAM_DEBUG", "") not in ("", "0")
