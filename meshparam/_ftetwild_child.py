@@ -8,6 +8,7 @@ where fTetWild writes its ``__tracked_surface.stl``.
 """
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -30,5 +31,20 @@ def main(folder: str) -> int:
     return 0
 
 
+def _die_with_parent() -> None:
+    """Linux: this process is killed when the process that started it dies (a killed batch worker or
+    ``meshparam`` process leaves no fTetWild running)."""
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: the parent's timeout still bounds it
+        return
+    if os.getppid() == 1:  # the parent died before the line above
+        os._exit(137)
+
+
 if __name__ == "__main__":
+    _die_with_parent()
     sys.exit(main(sys.argv[1]))

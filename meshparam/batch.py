@@ -21,11 +21,15 @@ import hashlib
 import io
 import json
 import logging
+import math
 import os
+import re
 import shlex
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from dataclasses import dataclass
@@ -105,10 +109,22 @@ class Job:
     def folder_output(self) -> bool:
         return self.name in ("partition", "run")
 
+    pipeline_sha256: str | None = None
+
     def signature(self) -> str:
-        """The job as one string: what ``--resume`` compares besides the input's hash."""
+        """The job as one string: what ``--resume`` compares besides the input's hash (a pipeline by its
+        path and its content's sha256)."""
         head = [self.name] + ([self.pipeline] if self.pipeline else [])
+        if self.pipeline_sha256:
+            head.append(f"sha256:{self.pipeline_sha256}")
         return shlex.join(head + list(self.options))
+
+    def extra_targets(self, rel: PurePosixPath) -> list[PurePosixPath]:
+        """Files besides output and report: ``ball`` on a surface writes its solid beside the map."""
+        if self.name == "ball" and rel.suffix.lower() in SURFACE_FORMATS:
+            out = self.targets(rel)[0]
+            return [out.with_name(f"{out.stem}_solid{out.suffix}")]
+        return []
 
     def targets(self, rel: PurePosixPath) -> tuple[PurePosixPath, PurePosixPath]:
         """(output, report) of the input ``rel``, relative to OUTDIR."""
@@ -145,9 +161,9 @@ def make_job(job: str, options=()) -> Job:
 
         path = Path(job)
         if path.suffix.lower() in (".json", ".toml") and path.is_file():
-            spec = Job("run", options, str(path.resolve()))
+            spec = Job("run", options, str(path.resolve()), file_sha256(path))
         elif job in shipped_pipelines():
-            spec = Job("run", options, job)
+            spec = Job("run", options, job, file_sha256(shipped_pipelines()[job]))
         else:
             raise BatchUsageError(f"JOB {job!r}: not one of {', '.join(JOBS)}, a pipeline file (.json, .toml) "
                                   "or a shipped pipeline")
@@ -216,7 +232,7 @@ def _walk(folder: Path, extensions, skip: Path | None):
 def _manifest_entries(path: Path) -> list[tuple[str, int]]:
     """(path as written, line number) of a manifest: one path a line, or a CSV's ``path`` column."""
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError) as exc:
         raise BatchUsageError(f"manifest {str(path)!r}: unreadable ({exc})") from None
     if path.suffix.lower() == ".csv":
@@ -224,7 +240,7 @@ def _manifest_entries(path: Path) -> list[tuple[str, int]]:
         if not reader.fieldnames or "path" not in [f.strip() for f in reader.fieldnames]:
             raise BatchUsageError(f"manifest {str(path)!r}: no 'path' column (columns: {reader.fieldnames})")
         key = [f for f in reader.fieldnames if f.strip() == "path"][0]
-        return [(row[key].strip(), i + 2) for i, row in enumerate(reader) if row.get(key, "").strip()]
+        return [((row.get(key) or "").strip(), i + 2) for i, row in enumerate(reader) if (row.get(key) or "").strip()]
     return [(ln.strip(), i + 1) for i, ln in enumerate(text.splitlines())
             if ln.strip() and not ln.strip().startswith("#")]
 
@@ -316,8 +332,8 @@ def parse_size(text) -> int:
         value = float(number)
     except ValueError:
         raise BatchUsageError(f"--memory-limit {text!r}: not a size (e.g. 2GB, 500MB)") from None
-    if not value > 0:
-        raise BatchUsageError(f"--memory-limit {text!r}: must be positive")
+    if not value > 0 or not math.isfinite(value * factor):
+        raise BatchUsageError(f"--memory-limit {text!r}: must be a positive, finite size")
     return int(value * factor)
 
 
@@ -366,9 +382,15 @@ def _kill_group(pid: int) -> None:
         os.killpg(pid, signal.SIGKILL)
 
 
-def _launch(argv, *, timeout, memory_limit, running: Path | None):
-    """Run ``meshparam argv`` in a child process; (exit code or None, status or None, stderr, wall s, peak MB)."""
+def _launch(argv, *, timeout, memory_limit, running: Path | None, cancel: Path | None = None,
+            tmpdir: Path | None = None):
+    """Run ``meshparam argv`` in a child process; (exit code or None, status or None, stderr, wall s, peak MB).
+
+    ``tmpdir``: the child's TMPDIR (what a killed child left there is removed with it by the caller).
+    """
     env = dict(os.environ, **CHILD_ENV)
+    if tmpdir is not None:
+        env["TMPDIR"] = str(tmpdir)
     t0 = time.perf_counter()
     with open(os.devnull, "rb") as stdin, _temporary_file() as errfile:
         proc = subprocess.Popen([sys.executable, "-c", _CHILD, str(os.getpid()), *argv], stdin=stdin,
@@ -388,6 +410,8 @@ def _launch(argv, *, timeout, memory_limit, running: Path | None):
                 elapsed = time.perf_counter() - t0
                 if timeout is not None and elapsed > timeout:
                     status = "timeout"
+                elif cancel is not None and cancel.exists():
+                    status = "interrupted"
                 elif memory_limit is not None:
                     rss = _tree_rss(proc.pid)
                     peak = max(peak, rss)
@@ -433,15 +457,18 @@ def _clean_partial(targets) -> None:
         target = Path(target)
         if is_folder:
             if target.is_dir():
-                for tmp in target.glob(".*.tmp*"):
+                for tmp in target.glob(".*.*.tmp*"):
                     with contextlib.suppress(OSError):
                         tmp.unlink()
                 with contextlib.suppress(OSError):
                     target.rmdir()  # only when empty
             continue
+        # exactly meshparam.atomic.temporary_path's names for this target (not another mesh's: a.b.obj)
+        pattern = re.compile(rf"\.{re.escape(target.stem)}\.[0-9a-f]{{12}}\.tmp{re.escape(target.suffix)}")
         for tmp in target.parent.glob(f".{glob.escape(target.stem)}.*.tmp*"):
-            with contextlib.suppress(OSError):
-                tmp.unlink()
+            if pattern.fullmatch(tmp.name):
+                with contextlib.suppress(OSError):
+                    tmp.unlink()
 
 
 def _remove_empty_folders(folder: Path, outdir: Path) -> None:
@@ -522,11 +549,18 @@ def run_mesh(task: dict) -> dict:
     if task["job"] == "ball":
         targets.append((out.with_name(f"{out.stem}_solid{out.suffix}"), False))
     running = Path(task["running_dir"]) / f"{task['index']}.json" if task.get("running_dir") else None
+    cancel = Path(task["cancel"]) if task.get("cancel") else None
     attempts = 0
     while True:
         attempts += 1
-        code, status, stderr, wall, peak = _launch(task["argv"], timeout=task["timeout"],
-                                                   memory_limit=task["memory_limit"], running=running)
+        # a TMPDIR of the mesh's own (fTetWild's folders): removed whatever the child left
+        tmpdir = Path(tempfile.mkdtemp(prefix=f"meshparam-batch-{task['index']}-"))
+        try:
+            code, status, stderr, wall, peak = _launch(task["argv"], timeout=task["timeout"],
+                                                       memory_limit=task["memory_limit"], running=running,
+                                                       cancel=cancel, tmpdir=tmpdir)
+        finally:
+            shutil.rmtree(tmpdir, ignore_errors=True)
         if status is not None:
             _clean_partial(targets)
         if status is None:
@@ -543,6 +577,8 @@ def run_mesh(task: dict) -> dict:
         row["error"] = f"held more than --memory-limit {task['memory_limit'] / 1e6:.0f} MB (killed)"
     elif status == "crashed":
         row["error"] = f"killed by signal {-code} ({attempts} attempts)"
+    elif status == "interrupted" and code is None:
+        row["error"] = "the batch was interrupted (its processes killed)"
     elif status != "ok":
         row["error"] = _error_line(stderr) or f"exit {code}"
     if status == "ok":
@@ -606,10 +642,13 @@ def _is_missing(value) -> bool:
 
 
 def exit_code(df) -> int:
-    """The batch's exit code: 0 all finished, 1 a mesh met a bug, 3 some meshes rejected or failed."""
+    """The batch's exit code: 0 all finished, 1 a mesh met a bug, 4 a mesh's requested backend is missing,
+    3 some meshes rejected or failed."""
     status = set(df["status"].astype(str)) if len(df) else set()
     if status & {"bug", "crashed"}:
         return 1
+    if "backend_unavailable" in status:
+        return 4
     return 0 if status <= {"ok"} else 3
 
 
@@ -640,6 +679,9 @@ def _client(client, scheduler, workers):
             c = Client(scheduler, timeout=SCHEDULER_TIMEOUT)
         except (OSError, TimeoutError) as exc:
             raise BatchEngineError(f"--scheduler {scheduler!r}: cannot reach it ({exc})") from None
+        except (ValueError, TypeError) as exc:
+            raise BatchUsageError(f"--scheduler {scheduler!r}: not a scheduler address such as "
+                                  f"tcp://host:8786 ({exc})") from None
         try:
             yield c, getattr(c, "dashboard_link", None)
         finally:
@@ -649,11 +691,11 @@ def _client(client, scheduler, workers):
     with contextlib.suppress(ImportError):
         import bokeh  # noqa: F401 - the dashboard needs it
 
-        dashboard = ":0"
+        dashboard = True
     # a mesh whose worker dies is retried once (DESIGN.md section 7)
     with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, memory_limit=0,
-                               dashboard_address=dashboard, silence_logs=logging.ERROR)
+                               dashboard_address=":0", silence_logs=logging.ERROR)
         try:
             c = Client(cluster)
             try:
@@ -672,7 +714,7 @@ def _plan(job: Job, inputs, outdir: Path, *, timeout, memory_limit):
     root = outdir.resolve()
     for i, (src, rel) in enumerate(files):
         out_rel, report_rel = job.targets(rel)
-        for target in (out_rel, report_rel) if not job.folder_output else (out_rel,):
+        for target in [out_rel, report_rel] + job.extra_targets(rel) if not job.folder_output else [out_rel]:
             key = str(target).lower()
             if key in owners:
                 raise BatchUsageError(f"{str(src)!r} and {str(owners[key])!r} would both write "
@@ -731,22 +773,26 @@ def run(job, inputs, out, client=None, *, workers: int | None = None, scheduler:
     >>> df[["relative", "status", "area_ratio_sd"]]                   # doctest: +SKIP
     """
     spec = make_job(job, list(options) + option_flags(job_options))
-    outdir = Path(out)
+    # absolute: the workers (of another machine's scheduler, too) start in folders of their own
+    outdir = Path(out).expanduser().resolve()
     if outdir.exists() and not outdir.is_dir():
-        raise BatchUsageError(f"--out {str(outdir)!r} is a file, expected a folder")
+        raise BatchUsageError(f"--out {str(out)!r} is a file, expected a folder")
     limit = parse_size(memory_limit) if memory_limit is not None else None
     if timeout is not None and not timeout > 0:
         raise BatchUsageError(f"--timeout {timeout!r}: must be positive")
     if workers is not None and workers < 1:
         raise BatchUsageError(f"--workers {workers}: must be at least 1")
     tasks = _plan(spec, inputs, outdir, timeout=timeout, memory_limit=limit)
-    outdir.mkdir(parents=True, exist_ok=True)
-    from .cli import _check_writable  # noqa: PLC0415 - the CLI's check, one message for both
+    from .atomic import writable_folder_error
 
+    why = writable_folder_error(outdir)
+    if why is not None:
+        raise BatchUsageError(f"--out {str(out)!r} cannot be written: {why}")
+    created = not outdir.exists()
     try:
-        _check_writable(outdir, "--out")
-    except Exception as exc:  # UsageError of the CLI
-        raise BatchUsageError(str(exc)) from None
+        outdir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise BatchUsageError(f"--out {str(out)!r} cannot be created: {exc.strerror or exc}") from None
     rows: list = [None] * len(tasks)
     todo = tasks
     if resume:
@@ -762,8 +808,13 @@ def run(job, inputs, out, client=None, *, workers: int | None = None, scheduler:
                 todo.append(task)
     running_dir = outdir / RUNNING_DIR
     running_dir.mkdir(exist_ok=True)
+    cancel = running_dir / "cancel"
+    with contextlib.suppress(OSError):
+        cancel.unlink()
     for task in todo:
         task["running_dir"] = str(running_dir)
+        task["cancel"] = str(cancel)
+        task["retried_by_us"] = client is None and scheduler is None
     reporter = _Progress(len(tasks), len(tasks) - len(todo), enabled=progress)
     last_write = [0.0]
 
@@ -779,7 +830,15 @@ def run(job, inputs, out, client=None, *, workers: int | None = None, scheduler:
         if todo:
             with _client(client, scheduler, workers or default_workers()) as (c, link):
                 reporter.dashboard(link)
-                _submit_all(c, todo, record)
+                try:
+                    _submit_all(c, todo, record)
+                except BaseException:
+                    # interrupted: tasks not started are cancelled, running ones see the cancel file (on the
+                    # storage every worker sees) and kill their mesh's processes
+                    with contextlib.suppress(OSError):
+                        cancel.touch()
+                    _wait_for_running(running_dir)
+                    raise
     finally:
         reporter.close()
         done_rows = [r for r in rows if r is not None]
@@ -790,8 +849,22 @@ def run(job, inputs, out, client=None, *, workers: int | None = None, scheduler:
         if done_rows:
             write_summary(summary_frame(done_rows), outdir)
         with contextlib.suppress(OSError):
+            cancel.unlink()
+        with contextlib.suppress(OSError):
             running_dir.rmdir()
+        if created and not done_rows:  # nothing ran (the scheduler unreachable): leave no empty OUTDIR
+            with contextlib.suppress(OSError):
+                outdir.rmdir()
     return summary_frame(rows)
+
+
+def _wait_for_running(running_dir: Path, seconds: float = 10.0) -> None:
+    """Wait (at most ``seconds``) until no mesh is marked running in ``running_dir``."""
+    deadline = time.perf_counter() + seconds
+    while time.perf_counter() < deadline:
+        if not any(p.suffix == ".json" for p in running_dir.iterdir()) if running_dir.is_dir() else True:
+            return
+        time.sleep(0.1)
 
 
 def _submit_all(client, tasks, record) -> None:
@@ -810,11 +883,13 @@ def _submit_all(client, tasks, record) -> None:
             exc = future.exception()
             name = type(exc).__name__
             status = "worker_died" if name == "KilledWorker" else "bug"
+            ours = task.get("retried_by_us")
             row = {"input": task["input"], "relative": task["relative"], "output": task["output"],
                    "report": task["report"], "job": task["job"], "options": task["signature"], "status": status,
-                   "attempts": 2 if status == "worker_died" else 1,
-                   "error": ("its worker died twice (retried once)" if status == "worker_died"
-                             else f"task failed: {name}: {exc}")}
+                   "attempts": (2 if ours else None) if status == "worker_died" else 1,
+                   "error": (("its worker died twice (retried once)" if ours else
+                              "its worker died as often as the scheduler's allowed-failures allow")
+                             if status == "worker_died" else f"task failed: {name}: {exc}")}
             with contextlib.suppress(OSError):
                 row["sha256"] = file_sha256(task["input"])
         record(task, row)

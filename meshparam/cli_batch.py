@@ -58,6 +58,10 @@ def run_batch(args, console) -> int:
     except batch.BatchEngineError as exc:
         console.error(str(exc))
         return exc.exit_code
+    except KeyboardInterrupt:
+        console.error(f"interrupted: the meshes still running were stopped; {args.out}/summary.csv holds the "
+                      "ones that finished (--resume goes on from there)")
+        return 130
     counts = df["status"].value_counts().to_dict()
     summary = ", ".join(f"{n} {status}" for status, n in sorted(counts.items()))
     resumed = int(df["resumed"].fillna(False).astype(bool).sum()) if "resumed" in df else 0

@@ -130,12 +130,63 @@ def test_targets_mirror_the_tree_and_stay_inside():
     assert batch._safe_relative("../x.obj") is None and batch._safe_relative("/etc/x.obj") is None
 
 
+def test_cleanup_removes_only_its_own_temporary_files(tmp_path):
+    mine = tmp_path / ".a.0123456789ab.tmp.obj"
+    other = tmp_path / ".a.b.0123456789ab.tmp.obj"  # the mesh a.b.obj's, still being written
+    for p in (mine, other, tmp_path / "a.obj.keep"):
+        p.write_text("x")
+    batch._clean_partial([(tmp_path / "a.obj", False)])
+    assert not mine.exists() and other.exists() and (tmp_path / "a.obj.keep").exists()
+
+
+def test_ball_solid_beside_the_map_counts_as_an_output(tmp_path):
+    write_surface(tmp_path / "a.obj", *icosphere(1))
+    write_surface(tmp_path / "a_solid.obj", *icosphere(1))
+    with pytest.raises(batch.BatchUsageError, match="would both write"):
+        batch._plan(batch.make_job("ball"), [tmp_path], tmp_path / "out", timeout=None, memory_limit=None)
+
+
+def test_manifest_with_bom_and_empty_rows(tmp_path):
+    write_surface(tmp_path / "a.obj", *icosphere(1))
+    (tmp_path / "m.csv").write_bytes("\ufeffpath,note\na.obj,x\n,empty\n".encode("utf-8"))
+    found = batch.collect_inputs([tmp_path / "m.csv"], batch.JOBS["sphere"])
+    assert [str(r) for _, r in found] == ["a.obj"]
+
+
+def test_pipeline_signature_follows_its_content(tmp_path):
+    from meshparam.filters.pipeline import shipped_pipelines
+
+    p = tmp_path / "p.json"
+    p.write_bytes(shipped_pipelines()["repair_then_sphere_map"].read_bytes())
+    first = batch.make_job(str(p)).signature()
+    p.write_text(p.read_text().replace('"max_iterations": 5', '"max_iterations": 6'))
+    assert batch.make_job(str(p)).signature() != first
+
+
+def test_cancel_file_stops_a_running_mesh(tmp_path):
+    cancel = tmp_path / "cancel"
+    code = [None]
+
+    def later():
+        time.sleep(0.5)
+        cancel.touch()
+
+    import threading
+
+    threading.Thread(target=later).start()
+    t = time.perf_counter()
+    code, status, _, wall, _ = batch._launch(["demo", "--out", str(tmp_path / "demo")], timeout=60,
+                                             memory_limit=None, running=None, cancel=cancel)
+    assert status == "interrupted" and code is None and wall < 5 and time.perf_counter() - t < 5
+
+
 def test_exit_code_of_statuses():
     df = lambda *s: pd.DataFrame({"status": list(s)})  # noqa: E731
     assert batch.exit_code(df("ok", "ok")) == 0
     assert batch.exit_code(df("ok", "rejected")) == 3
     assert batch.exit_code(df("ok", "timeout", "worker_died")) == 3
     assert batch.exit_code(df("rejected", "bug")) == 1
+    assert batch.exit_code(df("ok", "backend_unavailable")) == 4
 
 
 def test_cli_usage_errors(tree, tmp_path, capsys):
@@ -148,9 +199,14 @@ def test_cli_usage_errors(tree, tmp_path, capsys):
                      (["--memory-limit", "lots"], "not a size"), (["--scheduler"], "expected one argument")):
         assert main(["batch", "sphere", str(tree), "--out", o, *bad]) == 2
         assert why in capsys.readouterr().err
+    for bad in (["--memory-limit", "inf"], ["--memory-limit", "1e400"], ["--scheduler", "foo://x"]):
+        assert main(["batch", "sphere", str(tree), "--out", o, *bad]) == 2, bad
+        assert "error:" in capsys.readouterr().err
     (tmp_path / "file").write_text("x")
     assert main(["batch", "sphere", str(tree), "--out", str(tmp_path / "file")]) == 2
     assert "is a file" in capsys.readouterr().err
+    assert main(["batch", "sphere", str(tree), "--out", str(tmp_path / "file" / "sub")]) == 2
+    assert "cannot be" in capsys.readouterr().err
     assert main(["batch", "sphere", "--out", o]) == 2
     assert main(["sphere", "a.obj", "b.obj", "--out", "x"]) == 2  # unknown options stay errors elsewhere
     assert "unrecognized arguments" in capsys.readouterr().err
@@ -162,6 +218,7 @@ def test_unreachable_scheduler_exit_4(tree, tmp_path, monkeypatch, capsys):
     code = main(["batch", "sphere", str(tree / "ico.obj"), "--out", str(tmp_path / "o"),
                  "--scheduler", "tcp://127.0.0.1:9"])
     assert code == 4 and "cannot reach" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()  # nothing ran: no empty OUTDIR left
 
 
 # --------------------------------------------------------------------------------------------------
@@ -197,11 +254,13 @@ def test_batch_maps_records_and_resumes(tree, tmp_path, client):
     assert list(again["resumed"]) == [True, True, True, False]
     assert (out / "ico.obj").stat().st_mtime_ns == mtime
     assert list(again["status"]) == list(df["status"])
-    # other options, or a changed input, are not resumed
+    # a changed input is run again, the others not; other options run everything
     write_surface(tree / "ico.obj", *icosphere(1))
-    third = batch.run("sphere", [tree], out, client=client, resume=True, method="equiareal")
-    assert not third["resumed"].any()
+    third = batch.run("sphere", [tree], out, client=client, resume=True)
+    assert list(third["resumed"]) == [False, True, True, False]
     assert third.set_index("relative").loc["ico.obj", "n_faces"] == len(icosphere(1)[1])
+    fourth = batch.run("sphere", [tree], out, client=client, resume=True, method="equiareal")
+    assert not fourth["resumed"].any()
 
 
 def test_summary_schema(tree, tmp_path, client):
@@ -212,7 +271,8 @@ def test_summary_schema(tree, tmp_path, client):
         assert str(df[col].dtype) == dtype, col
     pq = pd.read_parquet(out / "summary.parquet")
     assert list(pq.columns) == list(df.columns)
-    assert {str(pq[c].dtype) for c in batch.CORE_COLUMNS} <= {"string", "Int64", "float64", "object"}
+    for col, dtype in batch.CORE_COLUMNS.items():
+        assert str(pq[col].dtype) == dtype, col
     assert pq["area_ratio_sd"].dtype == np.float64 and np.isnan(pq.loc[1, "area_ratio_sd"])
 
 
@@ -273,11 +333,19 @@ def test_killed_worker_is_retried(tmp_path, client):
     row = df.iloc[0]
     assert row["status"] == "ok" and _sphere_ok(out / "spot.obj")
     assert row["worker"] != f"{os.uname().nodename}:{killed['worker_pid']}"
-    # the killed worker's child died with it
-    with pytest.raises(ProcessLookupError):
-        for _ in range(100):
-            os.kill(killed["child_pid"], 0)
-            time.sleep(0.05)
+    # the killed worker's child died with it (a zombie where nothing reaps it counts as dead)
+    psutil = pytest.importorskip("psutil")
+
+    def alive(pid):
+        try:
+            return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+        except psutil.NoSuchProcess:
+            return False
+
+    deadline = time.time() + 5
+    while alive(killed["child_pid"]) and time.time() < deadline:
+        time.sleep(0.05)
+    assert not alive(killed["child_pid"])
 
 
 def _dask_cli(what: str) -> list[str]:
@@ -285,7 +353,7 @@ def _dask_cli(what: str) -> list[str]:
     return [str(exe), what] if exe.exists() else [sys.executable, "-m", f"distributed.cli.dask_{what}"]
 
 
-def test_scheduler_and_workers_as_processes(tree, tmp_path):
+def test_scheduler_and_workers_as_processes(tree, tmp_path, monkeypatch):
     sched_file = tmp_path / "scheduler.json"
     env = dict(os.environ)
     procs = [subprocess.Popen(_dask_cli("scheduler") + ["--scheduler-file", str(sched_file), "--port", "0",
@@ -296,18 +364,21 @@ def test_scheduler_and_workers_as_processes(tree, tmp_path):
         while not sched_file.exists() and time.time() < deadline:
             time.sleep(0.1)
         address = json.loads(sched_file.read_text())["address"]
+        wcwd = tmp_path / "worker_cwd"  # the workers start elsewhere than the client
+        wcwd.mkdir()
         procs.append(subprocess.Popen(_dask_cli("worker") + ["--scheduler-file", str(sched_file), "--nworkers", "2",
                                                              "--nthreads", "1", "--no-dashboard"],
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env))
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, cwd=wcwd))
         from distributed import Client
 
         with Client(address, timeout="30s") as c:
             c.wait_for_workers(2, timeout=60)
             workers = set(c.run(os.getpid).values())
         out = tmp_path / "OUT"
-        code = main(["batch", "sphere", str(tree / "ico.obj"), str(tree / "sub" / "two.off"), "--out", str(out),
-                     "--scheduler", address, "-q"])
+        monkeypatch.chdir(tmp_path)  # a relative --out and relative inputs: what the workers get is absolute
+        code = main(["batch", "sphere", "IN/ico.obj", "IN/sub/two.off", "--out", "OUT", "--scheduler", address, "-q"])
         assert code == 3
+        assert not any(wcwd.iterdir())
         df = pd.read_parquet(out / "summary.parquet")
         assert list(df["status"]) == ["ok", "rejected"]
         assert {int(w.split(":")[1]) for w in df["worker"]} <= workers
