@@ -28,7 +28,8 @@ or the same in TOML (``[[steps]]`` tables with ``filter``, ``native``, ``params`
   such as ``generate_splitting_by_equal_volume``).
 - ``output`` (optional) names the final files; by default ``<input stem>_<pipeline name><suffix>``
   (the input's suffix, ``.obj`` for a tet-mesh input) and, when the final layer has tets,
-  ``<input stem>_<pipeline name>.mesh``.
+  ``<input stem>_<pipeline name>.mesh``; ``{stem}`` in a name given there is the input's stem. A PLY
+  keeps the final layer's vertex and face quality and colour (the shipped pipelines end in PLY).
 
 :func:`run_pipeline` checks the whole file (every filter and parameter name, every value) before it
 loads the input, then runs the steps, writing after each one ``step_NN_<filter>.json`` (its report:
@@ -401,8 +402,12 @@ def run_pipeline(pipeline, input_path, outdir, *, progress=None, overrides: dict
     outdir.mkdir(parents=True, exist_ok=True)
     output = data.get("output") or {}
     stem = f"{src.stem}_{name}"
-    mesh_name = output.get("mesh") or stem + (".obj" if src.suffix.lower() in TET_EXTENSIONS else src.suffix)
-    tet_name = output.get("tet_mesh") or stem + ".mesh"
+    # '{stem}' in an output name is the input's file name without its extension
+    mesh_name = (output.get("mesh") or stem + (".obj" if src.suffix.lower() in TET_EXTENSIONS else src.suffix)
+                 ).replace("{stem}", src.stem)
+    tet_name = (output.get("tet_mesh") or stem + ".mesh").replace("{stem}", src.stem)
+    for key, value in (("mesh", mesh_name), ("tet_mesh", tet_name)):
+        _plain_name(f"{name}: output {key}", value)
     saved = [s["save"][k] for s in steps if s["save"] for k in ("mesh", "tet_mesh") if s["save"].get(k)]
     reports = [f"step_{i:02d}_{s['filter']}.json" for i, s in enumerate(steps, 1)] + ["pipeline_report.json"]
     for target in [mesh_name, tet_name] + saved + reports:

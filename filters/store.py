@@ -201,16 +201,39 @@ def _check_with_our_reader(path: Path) -> None:
             raise
 
 
+def mesh_fields(mesh) -> tuple[dict, dict]:
+    """``(vertex_data, face_data)``: the quality and colour a ``pymeshlab.Mesh`` holds, as PLY properties
+    (``quality`` as double, ``red green blue alpha`` as uchar)."""
+    vertex, face = {}, {}
+    for data, has_q, q, has_c, c in ((vertex, mesh.has_vertex_scalar, mesh.vertex_scalar_array,
+                                      mesh.has_vertex_color, mesh.vertex_color_matrix),
+                                     (face, mesh.has_face_scalar, mesh.face_scalar_array,
+                                      mesh.has_face_color, mesh.face_color_matrix)):
+        if has_q():
+            data["quality"] = np.asarray(q(), dtype=np.float64)
+        if has_c():
+            rgba = np.clip(np.rint(np.asarray(c(), dtype=np.float64) * 255.0), 0, 255).astype(np.uint8)
+            for k, name in enumerate(("red", "green", "blue", "alpha")):
+                data[name] = np.ascontiguousarray(rgba[:, k])
+    return vertex, face
+
+
 def save_current_mesh(ms, path, *, tet_path=None) -> dict:
     """Write the current mesh to ``path`` (:func:`meshparam.io.write_surface`: atomic, rows kept) and,
     when it carries tets and ``tet_path`` is given, the tet mesh to ``tet_path``
-    (:func:`meshparam.tetio.write_tet_mesh`, atomic). Returns ``{"mesh": path, "tet_mesh": path or None}``.
+    (:func:`meshparam.tetio.write_tet_mesh`, atomic). A PLY keeps the mesh's vertex and face quality and
+    colour (:func:`mesh_fields`); the other formats keep neither, and the result names what was dropped.
+    Returns ``{"mesh": path, "tet_mesh": path or None, "fields": [...], "dropped": [...]}``.
     """
     from meshparam.io import write_surface
 
-    V, F = mesh_arrays(ms.current_mesh())
-    write_surface(path, V, F)
-    written = {"mesh": str(path), "tet_mesh": None}
+    mesh = ms.current_mesh()
+    V, F = mesh_arrays(mesh)
+    vertex, face = mesh_fields(mesh)
+    names = [f"vertex {k}" for k in vertex] + [f"face {k}" for k in face]
+    ply = Path(path).suffix.lower() == ".ply"
+    write_surface(path, V, F, vertex_data=vertex if ply else None, face_data=face if ply else None)
+    written = {"mesh": str(path), "tet_mesh": None, "fields": names if ply else [], "dropped": [] if ply else names}
     tets = tet_mesh(ms)
     if tets is not None and tet_path is not None:
         from meshparam.tetio import write_tet_mesh

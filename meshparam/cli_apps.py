@@ -15,6 +15,7 @@ from . import __version__
 from . import cli as _cli
 from . import cli_solid as _solid
 from .atomic import StagedOutputs
+from .fields import ball_fields
 from .io import SURFACE_FORMATS, write_surface
 from .params import MAX_PARTS, check_options
 from .tetio import TET_FORMATS, read_tet_mesh, write_tet_mesh
@@ -169,12 +170,17 @@ def run_partition(args, console) -> int:
         t = time.perf_counter()
         if tet_report is not None:
             write_tet_mesh(staged.path_for(folder / f"solid{text}"), V, info.T, atomic=False)
-        write_tet_mesh(staged.path_for(folder / f"ball{text}"), U, T, atomic=False)  # IN's tet rows, as 'meshparam ball' writes them
+        point_data, cell_data = ball_fields(V, info.T, U)  # kept by .vtu / .vtk (meshparam.fields)
+        write_tet_mesh(staged.path_for(folder / f"ball{text}"), U, T, atomic=False,  # IN's tet rows, as 'meshparam ball' writes them
+                       point_data=point_data, cell_data=cell_data)
         for k, ((Vs, Fs), (Vt, Tt)) in enumerate(zip(part.surfaces, part.solids)):
             stem = f"part_{k:0{digits}d}"
-            write_surface(staged.path_for(folder / f"{stem}{sext}"), Vs, Fs, atomic=False)
+            # each part's index on its faces (PLY) and tets (.vtu / .vtk), for colouring the parts
+            write_surface(staged.path_for(folder / f"{stem}{sext}"), Vs, Fs, atomic=False,
+                          face_data={"part": np.full(len(Fs), k, dtype=np.int32)})
             if args.tets:
-                write_tet_mesh(staged.path_for(folder / f"{stem}{text}"), Vt, Tt, atomic=False)
+                write_tet_mesh(staged.path_for(folder / f"{stem}{text}"), Vt, Tt, atomic=False,
+                               cell_data={"part": np.full(len(Tt), k, dtype=np.int32)})
             entries.append({"index": k, "surface": str(folder / f"{stem}{sext}"),
                             "tets": str(folder / f"{stem}{text}") if args.tets else None,
                             "volume": float(part.volumes[k] * part.volume), "volume_normalized": float(part.volumes[k]),

@@ -14,6 +14,7 @@ from .cli import (Console, UsageError, _check_targets, _check_tet_target, _requi
 from .errors import MeshReadError, MeshValidationError
 from .io import SURFACE_FORMATS, read_surface
 from .params import check_options
+from .fields import BALL_CELL_FIELDS, BALL_POINT_FIELDS, ball_fields
 from .tetio import TET_FORMATS, read_tet_mesh, write_tet_mesh
 from .tetrahedralize import DEFAULT_EDGE_LENGTH_FRACTION, DEFAULT_EPSILON, DEFAULT_MAX_FACES
 
@@ -233,7 +234,11 @@ def run_ball(args, console: Console) -> int:
             seconds["write_solid"] = time.perf_counter() - t
         t = time.perf_counter()
         console.progress(f"writing {out}")
-        write_tet_mesh(staged.path_for(out), result.U, T, atomic=False)  # IN's tets, row for row, orientation as in IN
+        fields = {}
+        if out.suffix.lower() in (".vtu", ".vtk"):  # ParaView colours by these (meshparam.fields)
+            point_data, cell_data = ball_fields(V, info.T, result.U)
+            fields = {"point_data": point_data, "cell_data": cell_data}
+        write_tet_mesh(staged.path_for(out), result.U, T, atomic=False, **fields)  # IN's tets, row for row, orientation as in IN
         seconds["write"] = time.perf_counter() - t
         if histogram is not None:
             t = time.perf_counter()
@@ -244,6 +249,8 @@ def run_ball(args, console: Console) -> int:
         seconds["total"] = time.perf_counter() - t_start
         report = ball_report(src, out, solid_path, V, info, result, method=args.method, solver=solver,
                              seconds=seconds, tetrahedralization=tet_report)
+        report["output_fields"] = {"point_data": list(BALL_POINT_FIELDS) if fields else [],
+                                   "cell_data": list(BALL_CELL_FIELDS) if fields else []}
         text = _write_report(staged, report_path, report)
     console.progress(_ball_summary(seconds["total"], result.metrics))
     if args.report == "-":

@@ -10,6 +10,7 @@ from . import __version__
 from .atomic import StagedOutputs
 from .cli import (Console, UsageError, _check_mesh_target, _check_targets, _require_matplotlib, _resolve_solver,
                   _validate)
+from .fields import SPHERE_FACE_FIELDS, SPHERE_VERTEX_FIELDS, sphere_fields
 from .io import read_surface, write_surface
 
 __all__ = ["run_sphere", "sphere_report", "written_radius_error"]
@@ -56,7 +57,11 @@ def run_sphere(args, console: Console) -> int:
             console.warning(f"{out}: STL stores float32 corners per facet and no vertex rows: the radii written are "
                             f"off 1 by up to {written['output_radius_error_max']:.2g} (not 1e-15), and the rows read "
                             "back follow IN's only if IN is STL too; write PLY (or OBJ, OFF) for exact coordinates")
-        write_surface(staged.path_for(out), result.U, F, atomic=False)
+        fields = {}
+        if out.suffix.lower() == ".ply":  # MeshLab shows 'quality'; the source position beside it
+            vertex_data, face_data = sphere_fields(V, F, result.U)
+            fields = {"vertex_data": vertex_data, "face_data": face_data}
+        write_surface(staged.path_for(out), result.U, F, atomic=False, **fields)
         seconds["write"] = time.perf_counter() - t
         if picture is not None:
             t = time.perf_counter()
@@ -70,6 +75,8 @@ def run_sphere(args, console: Console) -> int:
         report = sphere_report(src, out, V, F, info, result, method=args.method,
                                algorithm=args.algorithm, solver=solver, seconds=seconds)
         report.update(written)
+        report["output_fields"] = {"vertex": list(SPHERE_VERTEX_FIELDS) if fields else [],
+                                   "face": list(SPHERE_FACE_FIELDS) if fields else []}
         text = json.dumps(report, indent=2)
         if report_path is not None:
             with open(staged.path_for(report_path), "x", encoding="utf-8") as fh:

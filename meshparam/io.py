@@ -87,7 +87,7 @@ def read_surface(path) -> tuple[np.ndarray, np.ndarray]:
     return V, F
 
 
-def write_surface(path, V, F, *, atomic: bool = True) -> None:
+def write_surface(path, V, F, *, atomic: bool = True, vertex_data=None, face_data=None) -> None:
     """Write a triangle surface atomically, the format chosen by the extension.
 
     Parameters
@@ -102,6 +102,10 @@ def write_surface(path, V, F, *, atomic: bool = True) -> None:
     atomic : bool
         Write to a temporary file beside ``path`` and rename it into place (default). ``False`` writes
         ``path`` itself, for a path that is already a temporary one (:class:`meshparam.atomic.StagedOutputs`).
+    vertex_data, face_data : dict of str to (n,) / (m,) array, optional
+        Extra per-vertex / per-face properties, written by PLY only (``double`` for floats, ``uchar``
+        for uint8 such as ``red``, ``green``, ``blue``, ``alpha``; MeshLab reads ``quality`` as the
+        vertex or face quality); the other formats have no place for them and ignore them.
 
     Raises
     ------
@@ -133,11 +137,16 @@ def write_surface(path, V, F, *, atomic: bool = True) -> None:
         raise MeshParamError(
             f"{path.name}: F indices must lie in [0, {len(V) - 1}], got [{F.min()}, {F.max()}]"
         )
+    if ext == ".ply" and (vertex_data or face_data):
+        def writer(fh, V, F):
+            _write_ply(fh, V, F, vertex_data, face_data)
+    else:
+        writer = _WRITERS[ext]
     if atomic:
-        write_atomic(path, lambda fh: _WRITERS[ext](fh, V, F))
+        write_atomic(path, lambda fh: writer(fh, V, F))
     else:
         with open(path, "xb") as fh:
-            _WRITERS[ext](fh, V, F)
+            writer(fh, V, F)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -676,19 +685,53 @@ def _read_ply(data: bytes, name: str):
     return V, F
 
 
-def _write_ply(fh, V, F):
+#: PLY scalar types of the extra properties written, by NumPy kind and size.
+_PLY_WRITE_TYPES = {("f", 8): ("double", "<f8"), ("f", 4): ("float", "<f4"), ("u", 1): ("uchar", "u1"),
+              ("i", 4): ("int", "<i4"), ("i", 1): ("char", "i1")}
+
+
+def _ply_extras(data, count: int, what: str):
+    """[(name, PLY type, NumPy type, values)] of the extra per-element properties ``data``."""
+    extras = []
+    for name, values in (data or {}).items():
+        values = np.asarray(values)
+        if values.shape != (count,):
+            raise MeshParamError(f"PLY {what} property {name!r}: expected shape ({count},), got {values.shape}")
+        if not str(name).isidentifier() or name in ("x", "y", "z", "vertex_indices", "n", "i"):
+            raise MeshParamError(f"PLY {what} property name {name!r} is not allowed")
+        kind = ("f", 8) if values.dtype.kind == "f" and values.dtype.itemsize == 8 else (values.dtype.kind, values.dtype.itemsize)
+        if kind not in _PLY_WRITE_TYPES:
+            values, kind = values.astype(np.float64), ("f", 8)
+        extras.append((str(name), *_PLY_WRITE_TYPES[kind], values))
+    return extras
+
+
+def _write_ply(fh, V, F, vertex_data=None, face_data=None):
+    vx, fx = _ply_extras(vertex_data, len(V), "vertex"), _ply_extras(face_data, len(F), "face")
     header = (
         "ply\nformat binary_little_endian 1.0\ncomment written by meshparam\n"
         f"element vertex {len(V)}\nproperty double x\nproperty double y\nproperty double z\n"
-        f"element face {len(F)}\nproperty list uchar int vertex_indices\nend_header\n"
+        + "".join(f"property {t} {name}\n" for name, t, _, _ in vx)
+        + f"element face {len(F)}\nproperty list uchar int vertex_indices\n"
+        + "".join(f"property {t} {name}\n" for name, t, _, _ in fx)
+        + "end_header\n"
     )
     fh.write(header.encode("ascii"))
-    fh.write(np.ascontiguousarray(V, dtype="<f8").tobytes())
+    if vx:
+        vrec = np.empty(len(V), dtype=[("p", "<f8", (3,))] + [(name, npt) for name, _, npt, _ in vx])
+        vrec["p"] = V
+        for name, _, _, values in vx:
+            vrec[name] = values
+        fh.write(vrec.tobytes())
+    else:
+        fh.write(np.ascontiguousarray(V, dtype="<f8").tobytes())
     if F.size and F.max() > np.iinfo(np.int32).max:
         raise MeshParamError(f"PLY output holds int32 indices; got index {F.max()}")
-    rec = np.empty(len(F), dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    rec = np.empty(len(F), dtype=[("n", "u1"), ("i", "<i4", (3,))] + [(name, npt) for name, _, npt, _ in fx])
     rec["n"] = 3
     rec["i"] = F
+    for name, _, _, values in fx:
+        rec[name] = values
     fh.write(rec.tobytes())
 
 

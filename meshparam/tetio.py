@@ -160,7 +160,8 @@ def read_tet_mesh(path) -> tuple[np.ndarray, np.ndarray]:
     return V, T
 
 
-def write_tet_mesh(path, V, T, *, boundary_faces=None, atomic: bool = True) -> None:
+def write_tet_mesh(path, V, T, *, boundary_faces=None, atomic: bool = True, point_data=None,
+                   cell_data=None) -> None:
     """Write a tetrahedral mesh atomically, the format chosen by the extension.
 
     Parameters
@@ -179,6 +180,10 @@ def write_tet_mesh(path, V, T, *, boundary_faces=None, atomic: bool = True) -> N
     atomic : bool
         Write to a temporary file beside ``path`` and rename it into place (default). ``False`` writes
         ``path`` itself, for a path that is already a temporary one (:class:`meshparam.atomic.StagedOutputs`).
+    point_data, cell_data : dict of str to array, optional
+        Per-vertex arrays ((n,) or (n, c)) and per-tet arrays ((k,) or (k, c)), written by VTU and VTK
+        only (ParaView colours by them; the boundary faces' block gets NaN or 0); MEDIT and Gmsh files
+        have no place for them and ignore them.
 
     Raises
     ------
@@ -206,6 +211,7 @@ def write_tet_mesh(path, V, T, *, boundary_faces=None, atomic: bool = True) -> N
         raise MeshParamError(f"{path.name}: V must be a numeric (n, 3) array, got {V.shape} {V.dtype}")
     V = np.ascontiguousarray(V, dtype=np.float64)
     T = _index_array(T, 4, "T", path.name, len(V))
+    cell_data_in = cell_data
     cells = [("tetra", T)]
     cell_data = {"gmsh:physical": [np.ones(len(T), dtype=np.int64)],
                  "gmsh:geometrical": [np.ones(len(T), dtype=np.int64)]}
@@ -215,9 +221,12 @@ def write_tet_mesh(path, V, T, *, boundary_faces=None, atomic: bool = True) -> N
         cell_data["gmsh:physical"].append(np.full(len(F), 2, dtype=np.int64))
         cell_data["gmsh:geometrical"].append(np.full(len(F), 2, dtype=np.int64))
     fmt = _WRITE_FORMAT[ext]
+    points = {}
     if fmt != "gmsh22":
         cell_data = {}
-    mesh = meshio.Mesh(V, cells, cell_data=cell_data)
+    if fmt in ("vtu", "vtk"):
+        points, cell_data = _vtk_data(point_data, cell_data_in, len(V), len(T), cells, path.name)
+    mesh = meshio.Mesh(V, cells, point_data=points, cell_data=cell_data)
     if not atomic:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -226,6 +235,26 @@ def write_tet_mesh(path, V, T, *, boundary_faces=None, atomic: bool = True) -> N
     with atomic_path(path) as tmp, warnings.catch_warnings():
         warnings.simplefilter("ignore")
         meshio.write(tmp, mesh, file_format=fmt)
+
+
+def _vtk_data(point_data, cell_data, n: int, k: int, cells, name: str):
+    """meshio's ``point_data`` and ``cell_data`` (one array per cell block) of VTU/VTK outputs."""
+    points, per_cell = {}, {}
+    for key, values in (point_data or {}).items():
+        values = np.asarray(values)
+        if values.shape[:1] != (n,):
+            raise MeshParamError(f"{name}: point data {key!r} has {values.shape[:1]} rows, expected {n}")
+        points[str(key)] = values
+    for key, values in (cell_data or {}).items():
+        values = np.asarray(values)
+        if values.shape[:1] != (k,):
+            raise MeshParamError(f"{name}: cell data {key!r} has {values.shape[:1]} rows, expected {k} (one per tet)")
+        blocks = [values]
+        for _, block in cells[1:]:  # the boundary faces carry no value of a tet
+            fill = np.nan if values.dtype.kind == "f" else 0
+            blocks.append(np.full((len(block),) + values.shape[1:], fill, dtype=values.dtype))
+        per_cell[str(key)] = blocks
+    return points, per_cell
 
 
 # --------------------------------------------------------------------------------------------------

@@ -53,6 +53,14 @@ def test_partition_writes_eight_closed_parts_of_equal_volume(spot_partition):
         assert data["part_files"][k]["closed"]
     np.testing.assert_allclose(volumes, 1 / 8, atol=1e-9)
     assert (folder / "parts.png").read_bytes()[:8] == PNG_MAGIC
+    # ParaView-ready: each part's tets carry its index, the ball map its point and cell fields
+    import meshio
+
+    for k in (0, 5):
+        assert set(meshio.read(folder / f"part_{k}.vtu").cell_data["part"][0]) == {k}
+    ball = meshio.read(folder / "ball.vtu")
+    assert {"sigma", "inverted"} <= set(ball.cell_data) and "volume_ratio" in ball.point_data
+    np.testing.assert_array_equal(ball.point_data["source_position"], V)
 
 
 @needs_spot_tet

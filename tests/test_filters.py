@@ -437,11 +437,17 @@ def test_shipped_repair_then_sphere_map(tmp_path):
     assert {"repair_then_sphere_map", "tetrahedralize_then_ball_map"} <= set(shipped)
     reports = filters.run_pipeline(shipped["repair_then_sphere_map"], need(SPOT), tmp_path)
     V, F = read_surface(SPOT)
-    U, G = read_surface(tmp_path / "spot_repair_then_sphere_map.obj")
+    U, G = read_surface(tmp_path / "spot_repair_then_sphere_map.ply")
     np.testing.assert_array_equal(G, F)
     assert_fold_free_sphere(V, F, U)
     per_face = reports[-1]["outputs"]["log2_area_ratio"]
-    assert np.load(tmp_path / per_face["array"]).shape == (len(F),)
+    log2_ratio = np.load(tmp_path / per_face["array"])
+    assert log2_ratio.shape == (len(F),)
+    # the PLY keeps the face quality the last step set (MeshLab reads it back as the quality)
+    ms = pymeshlab.MeshSet()
+    ms.load_new_mesh(str(tmp_path / "spot_repair_then_sphere_map.ply"))
+    assert ms.current_mesh().has_face_scalar()
+    np.testing.assert_allclose(ms.current_mesh().face_scalar_array(), log2_ratio, rtol=0, atol=1e-12)
     assert (tmp_path / "repaired.ply").exists()
 
 
@@ -474,7 +480,7 @@ def test_shipped_tetrahedralize_then_ball_map(tmp_path, monkeypatch):
     assert U.shape == Vs.shape
     bv = np.unique(boundary_faces(T))
     np.testing.assert_allclose(np.linalg.norm(U[bv], axis=1), 1.0, atol=1e-9)
-    B, _ = read_surface(tmp_path / "spot_tetrahedralize_then_ball_map.obj")
+    B, _ = read_surface(tmp_path / "spot_tetrahedralize_then_ball_map.ply")
     np.testing.assert_allclose(np.linalg.norm(B, axis=1), 1.0, atol=1e-9)
     metrics = reports[2]["outputs"]["metrics"]
     assert metrics["n_tets"] == len(T) and metrics["bijective_percent"] == 100
@@ -621,7 +627,7 @@ def test_cli_apply_tet_mesh_in_and_out(cli, tmp_path):
 
 def test_cli_run(cli, tmp_path, capsys):
     assert cli("run", "repair_then_sphere_map", need(MESHES / "bad_suzanne_multi_defect.obj"), tmp_path / "o") == 0
-    assert (tmp_path / "o" / "bad_suzanne_multi_defect_repair_then_sphere_map.obj").exists()
+    assert (tmp_path / "o" / "bad_suzanne_multi_defect_repair_then_sphere_map.ply").exists()
     assert "step 5/5" in capsys.readouterr().err
     assert cli("run", "no_such_pipeline", SPOT, tmp_path / "p") == 2
     err = capsys.readouterr().err

@@ -215,7 +215,7 @@ def test_shipped_equal_volume_partition(tmp_path):
     Vs, Ts = read_tet_mesh(tmp_path / "solid.mesh")
     U, Tb = read_tet_mesh(tmp_path / "ball.mesh")
     np.testing.assert_array_equal(Tb, Ts)
-    V, F = read_surface(tmp_path / "bumpy_sphere_2k_equal_volume_partition.off")  # the last part, current
+    V, F = read_surface(tmp_path / "bumpy_sphere_2k_equal_volume_partition.ply")  # the last part, current
     assert len(F) == out["part_layers"][-1]["n_faces"] and surface_topology(V, F)["closed"]
     Vp, Tp = read_tet_mesh(tmp_path / "bumpy_sphere_2k_equal_volume_partition.mesh")
     assert tet_volumes(Vp, Tp).sum() == pytest.approx(out["volumes_normalized"][-1] * out["volume"], rel=1e-9)
