@@ -112,11 +112,13 @@ def add_subcommands(subparsers, *, parents=()):
     p.set_defaults(filters_handler=run_apply, command="apply")
     made["apply"] = p
 
+    from .pipeline import shipped_pipelines
+
     p = subparsers.add_parser(
         "run", parents=parents, help="run a pipeline of native and meshparam filters",
-        description="Run a JSON or TOML pipeline (a file, or the name of a shipped one: repair_then_sphere_map, "
-                    "tetrahedralize_then_ball_map) on IN; write the outputs and one JSON report per step into "
-                    "OUTDIR (created if missing).")
+        description="Run a JSON or TOML pipeline (a file, or the name of a shipped one: "
+                    f"{', '.join(shipped_pipelines())}) on IN; write the outputs and one JSON report per step "
+                    "into OUTDIR (created if missing).")
     p.add_argument("pipeline", metavar="PIPELINE", help="pipeline file (.json, .toml) or shipped pipeline name")
     p.add_argument("input", metavar="IN", help="input surface or tet mesh")
     p.add_argument("outdir", metavar="OUTDIR", help="output folder")
@@ -191,6 +193,28 @@ def _list(args, console) -> int:
         console.result(docs.filter_table_markdown())
     else:
         console.result(docs.filter_table_text())
+    return 0
+
+
+def apply_help(argv) -> int | None:
+    """``meshparam apply NAME --help``: NAME's parameters (types, ranges, defaults) instead of the generic
+    help; ``None`` when ``argv`` is not such a call."""
+    argv = list(argv)
+    if len(argv) < 2 or argv[0] != "apply" or argv[1].startswith("-") or not {"-h", "--help"} & set(argv[2:]):
+        return None
+    from . import docs
+    from .registry import get_filter
+
+    try:
+        spec = get_filter(argv[1])
+    except Exception as exc:  # an unknown name: the registry's message names the close matches
+        print(f"meshparam: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
+    try:
+        print(f"usage: meshparam apply {spec.name} IN OUT [--report R.json] [--PARAMETER VALUE ...]\n")
+        print(docs.describe_text(spec), flush=True)
+    except BrokenPipeError:  # a reader such as 'head' that stopped early
+        sys.stdout = None
     return 0
 
 

@@ -107,5 +107,10 @@ def describe_text(spec: FilterSpec) -> str:
         lines.extend(textwrap.wrap(p.description, width=92, initial_indent="      ", subsequent_indent="      "))
     if not spec.parameters:
         lines.append("  none")
-    lines.extend(["", spec.doc, ""])
+    doc = spec.doc.strip()
+    if doc.startswith(spec.summary.strip()):  # the summary is the docstring's first line: not twice
+        doc = doc[len(spec.summary.strip()):].strip()
+    if doc:
+        lines.extend(["", doc])
+    lines.append("")
     return "\n".join(lines)

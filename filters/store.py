@@ -231,9 +231,16 @@ def save_current_mesh(ms, path, *, tet_path=None) -> dict:
     V, F = mesh_arrays(mesh)
     vertex, face = mesh_fields(mesh)
     names = [f"vertex {k}" for k in vertex] + [f"face {k}" for k in face]
-    ply = Path(path).suffix.lower() == ".ply"
-    write_surface(path, V, F, vertex_data=vertex if ply else None, face_data=face if ply else None)
-    written = {"mesh": str(path), "tet_mesh": None, "fields": names if ply else [], "dropped": [] if ply else names}
+    suffix = Path(path).suffix.lower()
+    ply = suffix == ".ply"
+    wedge = None
+    if mesh.has_wedge_tex_coord():
+        if suffix in (".obj", ".ply"):
+            wedge = np.asarray(mesh.wedge_tex_coord_matrix(), dtype=np.float64).reshape(-1, 3, 2)
+        names.append("wedge texcoord")
+    write_surface(path, V, F, vertex_data=vertex if ply else None, face_data=face if ply else None, wedge_uv=wedge)
+    kept = names if ply else (["wedge texcoord"] if wedge is not None else [])
+    written = {"mesh": str(path), "tet_mesh": None, "fields": kept, "dropped": [n for n in names if n not in kept]}
     tets = tet_mesh(ms)
     if tets is not None and tet_path is not None:
         from meshparam.tetio import write_tet_mesh

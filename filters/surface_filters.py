@@ -311,6 +311,50 @@ def generate_spherical_area_preserving_parametrization(
     return _add_sphere_layer(ctx, res, f"spherical area-preserving, {method}")
 
 
+@register(preconditions=(SPHERE_PARAMETRIZATION,))
+def compute_texcoord_by_spherical_parametrization(
+        ctx, *, projection: Literal["equirectangular", "octahedral"] = "equirectangular") -> dict:
+    """The source surface of the current sphere map, textured by it: per-wedge texture coordinates.
+
+    Adds a new current layer with the source's vertex and face rows and, for every face corner, the
+    texture coordinate of its sphere point (:func:`meshparam.uv.sphere_uv`): ``equirectangular``
+    (longitude, latitude) or ``octahedral``. A seam cuts wedges, not vertices; saved as OBJ or PLY
+    (:func:`meshparam.filters.save_current_mesh`) the coordinates go with it, so MeshLab or Blender can
+    put a spherical image on the surface.
+
+    Parameters
+    ----------
+    projection : {'equirectangular', 'octahedral'}, default 'equirectangular'
+        The sphere-to-square projection.
+
+    Returns
+    -------
+    dict
+        ``mesh_id`` (the new layer), ``source_mesh_id``, ``projection``, ``seam_faces`` (faces across
+        a seam or around a pole), ``uv_faces_not_positive``.
+
+    Raises
+    ------
+    FilterPreconditionError
+        The current mesh is not a sphere map made by a ``generate_spherical_*`` filter, or its source
+        was removed or changed.
+    """
+    import numpy as np
+    import pymeshlab
+
+    from meshparam.uv import sphere_uv, uv_signed_areas
+
+    rec = ctx.record()
+    U, F = ctx.arrays()
+    V, _ = ctx.arrays(rec.source_id)
+    UV, seam = sphere_uv(U, F, projection)
+    label = ctx.ms.mesh(rec.source_id).label() or f"mesh {rec.source_id}"
+    mesh = pymeshlab.Mesh(V, F.astype(np.int32), w_tex_coords_matrix=np.ascontiguousarray(UV.reshape(-1, 2)))
+    ctx.ms.add_mesh(mesh, f"{label} (textured, {projection})")
+    return {"mesh_id": ctx.ms.current_mesh_id(), "source_mesh_id": rec.source_id, "projection": projection,
+            "seam_faces": int(seam.sum()), "uv_faces_not_positive": int((uv_signed_areas(UV) <= 0).sum())}
+
+
 # --------------------------------------------------------------------------------------------------
 #: Face attributes written by :func:`compute_scalar_by_parametrization_distortion_per_face`.
 FACE_ATTRIBUTES = ("angle_distortion_deg", "log2_area_ratio")

@@ -169,6 +169,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="conformal only: the intrinsic Delaunay cotangent Laplacian and the Möbius "
                              "normalisation of least angle distortion; the default since 0.2, the flag "
                              "is kept so that existing scripts run")
+    sphere.add_argument("--uv", choices=("equirectangular", "octahedral"), default=None,
+                        help="write IN's own surface with the map as per-corner texture coordinates (OBJ vt or "
+                             "PLY texcoord; a seam cuts corners, not vertices) instead of the sphere; "
+                             "equirectangular: longitude/latitude, for panoramas and globe textures")
     _add_solver_options(sphere)
     sphere.add_argument("--report", metavar="R.json",
                         help="write a JSON report (sizes, seconds, iterations, distortion); '-' for stdout")
@@ -280,6 +284,11 @@ def main(argv=None) -> int:
     >>> main(["sphere", "spot.obj", "spot_sphere.obj", "--report", "spot.json"])  # doctest: +SKIP
     0
     """
+    from .filters.cli import apply_help
+
+    shown = apply_help(sys.argv[1:] if argv is None else argv)
+    if shown is not None:
+        return shown
     parser = build_parser()
     try:
         # unknown options are the job options of ``batch``; anywhere else they are an error

@@ -10,7 +10,7 @@ from . import __version__
 from .atomic import StagedOutputs
 from .cli import (Console, UsageError, _check_mesh_target, _check_targets, _require_matplotlib, _resolve_solver,
                   _validate)
-from .fields import SPHERE_FACE_FIELDS, SPHERE_VERTEX_FIELDS, sphere_fields
+from .fields import SPHERE_FACE_FIELDS, sphere_fields
 from .io import read_surface, write_surface
 
 __all__ = ["run_sphere", "sphere_report", "written_radius_error"]
@@ -30,6 +30,10 @@ def run_sphere(args, console: Console) -> int:
         raise UsageError(f"--algorithm {args.algorithm} applies only to --method equiareal "
                          f"(got --method {args.method})")
     _check_mesh_target(out, "OUT")
+    uv = getattr(args, "uv", None)
+    if uv is not None and out.suffix.lower() not in (".obj", ".ply"):
+        raise UsageError(f"--uv writes texture coordinates, which OBJ and PLY hold; OUT {str(out)!r} is "
+                         f"{out.suffix!r}")
     if picture is not None and picture.suffix.lower() != ".png":
         raise UsageError(f"--picture {str(picture)!r}: the picture must be a .png file, "
                          f"got extension {picture.suffix!r}")
@@ -52,7 +56,7 @@ def run_sphere(args, console: Console) -> int:
     with StagedOutputs() as staged:
         t = time.perf_counter()
         console.progress(f"writing {out}")
-        written = written_radius_error(result.U, out)
+        written = written_radius_error(result.U, out) if uv is None else {}
         if out.suffix.lower() == ".stl":
             console.warning(f"{out}: STL stores float32 corners per facet and no vertex rows: the radii written are "
                             f"off 1 by up to {written['output_radius_error_max']:.2g} (not 1e-15), and the rows read "
@@ -60,8 +64,21 @@ def run_sphere(args, console: Console) -> int:
         fields = {}
         if out.suffix.lower() == ".ply":  # MeshLab shows 'quality'; the source position beside it
             vertex_data, face_data = sphere_fields(V, F, result.U)
+            if uv is not None:  # OUT is IN's surface: the sphere position goes beside it instead
+                for k, axis in enumerate("xyz"):
+                    vertex_data.pop(f"source_{axis}")
+                    vertex_data[f"sphere_{axis}"] = result.U[:, k].copy()
             fields = {"vertex_data": vertex_data, "face_data": face_data}
-        write_surface(staged.path_for(out), result.U, F, atomic=False, **fields)
+        if uv is None:
+            write_surface(staged.path_for(out), result.U, F, atomic=False, **fields)
+        else:
+            from .uv import sphere_uv, uv_signed_areas
+
+            UV, seam = sphere_uv(result.U, F, uv)
+            area = uv_signed_areas(UV)
+            write_surface(staged.path_for(out), V, F, atomic=False, wedge_uv=UV, **fields)
+            written = {"uv": {"projection": uv, "seam_faces": int(seam.sum()),
+                              "uv_faces_not_positive": int((area <= 0).sum())}}
         seconds["write"] = time.perf_counter() - t
         if picture is not None:
             t = time.perf_counter()
@@ -75,8 +92,11 @@ def run_sphere(args, console: Console) -> int:
         report = sphere_report(src, out, V, F, info, result, method=args.method,
                                algorithm=args.algorithm, solver=solver, seconds=seconds)
         report.update(written)
-        report["output_fields"] = {"vertex": list(SPHERE_VERTEX_FIELDS) if fields else [],
-                                   "face": list(SPHERE_FACE_FIELDS) if fields else []}
+        report["output_fields"] = {"vertex": list(fields["vertex_data"]) if fields else [],
+                                   "face": list(SPHERE_FACE_FIELDS) if fields else [],
+                                   "wedge_uv": uv is not None}
+        if uv is not None:
+            report["note"] = "OUT is IN's surface (same rows) with the map as per-corner texture coordinates"
         text = json.dumps(report, indent=2)
         if report_path is not None:
             with open(staged.path_for(report_path), "x", encoding="utf-8") as fh:

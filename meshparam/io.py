@@ -87,7 +87,7 @@ def read_surface(path) -> tuple[np.ndarray, np.ndarray]:
     return V, F
 
 
-def write_surface(path, V, F, *, atomic: bool = True, vertex_data=None, face_data=None) -> None:
+def write_surface(path, V, F, *, atomic: bool = True, vertex_data=None, face_data=None, wedge_uv=None) -> None:
     """Write a triangle surface atomically, the format chosen by the extension.
 
     Parameters
@@ -106,6 +106,10 @@ def write_surface(path, V, F, *, atomic: bool = True, vertex_data=None, face_dat
         Extra per-vertex / per-face properties, written by PLY only (``double`` for floats, ``uchar``
         for uint8 such as ``red``, ``green``, ``blue``, ``alpha``; MeshLab reads ``quality`` as the
         vertex or face quality); the other formats have no place for them and ignore them.
+    wedge_uv : (m, 3, 2) float array, optional
+        Texture coordinates of every face corner (:func:`meshparam.uv.sphere_uv`): OBJ writes them as
+        ``vt`` lines and ``f v/vt`` faces, PLY as MeshLab's per-face ``texcoord`` list (float32); OFF
+        and STL cannot hold them (an error).
 
     Raises
     ------
@@ -137,9 +141,18 @@ def write_surface(path, V, F, *, atomic: bool = True, vertex_data=None, face_dat
         raise MeshParamError(
             f"{path.name}: F indices must lie in [0, {len(V) - 1}], got [{F.min()}, {F.max()}]"
         )
-    if ext == ".ply" and (vertex_data or face_data):
+    if wedge_uv is not None:
+        wedge_uv = np.asarray(wedge_uv, dtype=np.float64)
+        if wedge_uv.shape != (len(F), 3, 2) or not np.isfinite(wedge_uv).all():
+            raise MeshParamError(f"{path.name}: wedge_uv must be a finite ({len(F)}, 3, 2) array, got {wedge_uv.shape}")
+        if ext not in (".obj", ".ply"):
+            raise MeshParamError(f"{path.name}: {_EXT_NAMES[ext]} cannot hold texture coordinates; write OBJ or PLY")
+    if ext == ".ply" and (vertex_data or face_data or wedge_uv is not None):
         def writer(fh, V, F):
-            _write_ply(fh, V, F, vertex_data, face_data)
+            _write_ply(fh, V, F, vertex_data, face_data, wedge_uv)
+    elif ext == ".obj" and wedge_uv is not None:
+        def writer(fh, V, F):
+            _write_obj(fh, V, F, wedge_uv)
     else:
         writer = _WRITERS[ext]
     if atomic:
@@ -353,11 +366,17 @@ def _read_obj_fast(data: bytes, name: str):
     return V, F
 
 
-def _write_obj(fh, V, F):
+def _write_obj(fh, V, F, wedge_uv=None):
     fh.write(b"# written by meshparam\n")
     if len(V):
         fh.write((("v %.17g %.17g %.17g\n" * len(V)) % tuple(V.ravel().tolist())).encode("ascii"))
-    if len(F):
+    if wedge_uv is not None and len(F):
+        # one vt per distinct (u, v) (wedges of a vertex share it away from a seam), faces 'f v/vt ...'
+        uv, index = np.unique(wedge_uv.reshape(-1, 2), axis=0, return_inverse=True)
+        fh.write((("vt %.17g %.17g\n" * len(uv)) % tuple(uv.ravel().tolist())).encode("ascii"))
+        pairs = np.stack([F + 1, index.reshape(-1, 3) + 1], axis=2).ravel().tolist()
+        fh.write((("f %d/%d %d/%d %d/%d\n" * len(F)) % tuple(pairs)).encode("ascii"))
+    elif len(F):
         fh.write((("f %d %d %d\n" * len(F)) % tuple((F + 1).ravel().tolist())).encode("ascii"))
 
 
@@ -706,13 +725,14 @@ def _ply_extras(data, count: int, what: str):
     return extras
 
 
-def _write_ply(fh, V, F, vertex_data=None, face_data=None):
+def _write_ply(fh, V, F, vertex_data=None, face_data=None, wedge_uv=None):
     vx, fx = _ply_extras(vertex_data, len(V), "vertex"), _ply_extras(face_data, len(F), "face")
+    uv = "property list uchar float texcoord\n" if wedge_uv is not None else ""  # MeshLab's wedge UVs
     header = (
         "ply\nformat binary_little_endian 1.0\ncomment written by meshparam\n"
         f"element vertex {len(V)}\nproperty double x\nproperty double y\nproperty double z\n"
         + "".join(f"property {t} {name}\n" for name, t, _, _ in vx)
-        + f"element face {len(F)}\nproperty list uchar int vertex_indices\n"
+        + f"element face {len(F)}\nproperty list uchar int vertex_indices\n" + uv
         + "".join(f"property {t} {name}\n" for name, t, _, _ in fx)
         + "end_header\n"
     )
@@ -727,9 +747,13 @@ def _write_ply(fh, V, F, vertex_data=None, face_data=None):
         fh.write(np.ascontiguousarray(V, dtype="<f8").tobytes())
     if F.size and F.max() > np.iinfo(np.int32).max:
         raise MeshParamError(f"PLY output holds int32 indices; got index {F.max()}")
-    rec = np.empty(len(F), dtype=[("n", "u1"), ("i", "<i4", (3,))] + [(name, npt) for name, _, npt, _ in fx])
+    uv_fields = [("m", "u1"), ("uv", "<f4", (6,))] if wedge_uv is not None else []
+    rec = np.empty(len(F), dtype=[("n", "u1"), ("i", "<i4", (3,))] + uv_fields + [(name, npt) for name, _, npt, _ in fx])
     rec["n"] = 3
     rec["i"] = F
+    if wedge_uv is not None:
+        rec["m"] = 6
+        rec["uv"] = wedge_uv.reshape(len(F), 6)
     for name, _, _, values in fx:
         rec[name] = values
     fh.write(rec.tobytes())

@@ -135,11 +135,12 @@ def test_cli_sphere_ply_carries_the_fields(tmp_path):
     assert main(["sphere", str(src), str(tmp_path / "s.ply"), "--report", str(tmp_path / "r.json"), "-q"]) == 0
     report = json.loads((tmp_path / "r.json").read_text())
     assert report["output_fields"] == {"vertex": ["quality", "source_x", "source_y", "source_z"],
-                                       "face": ["quality", "angle_distortion_deg"]}
+                                       "face": ["quality", "angle_distortion_deg"], "wedge_uv": False}
     props = _ply_properties(tmp_path / "s.ply")
     assert "quality" in props["vertex"] and "angle_distortion_deg" in props["face"]
     assert main(["sphere", str(src), str(tmp_path / "s.obj"), "--report", str(tmp_path / "r2.json"), "-q"]) == 0
-    assert json.loads((tmp_path / "r2.json").read_text())["output_fields"] == {"vertex": [], "face": []}
+    assert json.loads((tmp_path / "r2.json").read_text())["output_fields"] == {"vertex": [], "face": [],
+                                                                             "wedge_uv": False}
 
 
 def test_cli_ball_vtu_carries_the_fields(tmp_path):

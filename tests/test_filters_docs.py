@@ -42,3 +42,24 @@ def test_table_has_one_row_per_filter():
 
     rows = [line for line in filter_table_markdown().splitlines() if line.startswith("| `")]
     assert [row.split("`")[1] for row in rows] == filter_names()
+
+
+def test_cli_help_of_one_filter_and_of_run(capsys):
+    from meshparam.cli import main
+    from meshparam.filters.pipeline import shipped_pipelines
+    from meshparam.filters.registry import get_filter
+
+    spec = get_filter("generate_hollow_shell")
+    assert main(["apply", "generate_hollow_shell", "--help"]) == 0
+    out = capsys.readouterr().out
+    for name in spec.parameters:  # every parameter with its type and default
+        assert f"--{name.replace('_', '-')}  " in out
+    assert out.count(spec.summary) == 1
+    assert main(["describe", "generate_hollow_shell"]) == 0
+    assert capsys.readouterr().out.count(spec.summary) == 1
+    assert main(["apply", "no_such_filter", "--help"]) == 2
+    assert "unknown filter" in capsys.readouterr().err
+    assert main(["run", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    for name in shipped_pipelines():
+        assert name in text
