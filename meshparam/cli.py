@@ -49,6 +49,7 @@ never touches IN.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import os
@@ -311,7 +312,11 @@ def main(argv=None) -> int:
                 # numpy's floating-point warnings on degenerate input (squares of 1e308 overflow) are not
                 # messages of the contract: the input is judged by the error line that follows
                 warnings.simplefilter("ignore", RuntimeWarning)
-            return _run_command(args, console, debug)
+            # the long stages' progress on stderr: tqdm bars on a terminal, one line per stage otherwise
+            from .progress import reporting
+
+            with reporting(sys.stderr) if not console.quiet else contextlib.nullcontext():
+                return _run_command(args, console, debug)
     finally:
         logging.getLogger("meshparam").removeHandler(handler)
 

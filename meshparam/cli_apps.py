@@ -16,6 +16,7 @@ from . import cli as _cli
 from . import cli_solid as _solid
 from .atomic import StagedOutputs
 from .fields import ball_fields
+from .progress import stage
 from .io import SURFACE_FORMATS, write_surface
 from .params import MAX_PARTS, check_options
 from .tetio import TET_FORMATS, read_tet_mesh, write_tet_mesh
@@ -159,8 +160,9 @@ def run_partition(args, console) -> int:
 
     console.progress(f"cutting into {args.parts} parts ({args.scheme}, {'balanced' if args.balance else 'plain'})")
     t = time.perf_counter()
-    part = equal_volume_partition(V, info.T, U, parts=args.parts, scheme=args.scheme, axis=args.axis,
-                                  balance=args.balance, name=name, validate=False)
+    with stage("cutting the solid through the ball map"):
+        part = equal_volume_partition(V, info.T, U, parts=args.parts, scheme=args.scheme, axis=args.axis,
+                                      balance=args.balance, name=name, validate=False)
     seconds["partition"] = time.perf_counter() - t
     folder.mkdir(parents=True, exist_ok=True)
     sext, text = "." + args.surface_format, "." + args.tet_format
@@ -248,8 +250,9 @@ def run_hollow(args, console) -> int:
         f"capacity {0.63 if args.capacity is None else args.capacity:g}"
     console.progress(f"hollowing ({what}, {'balanced' if args.balance else 'plain'} radius)")
     t = time.perf_counter()
-    h = hollow_shell(V, info.T, U, capacity=args.capacity, thickness=args.thickness, balance=args.balance, name=name,
-                     validate=False)
+    with stage("cutting the cavity through the ball map"):
+        h = hollow_shell(V, info.T, U, capacity=args.capacity, thickness=args.thickness, balance=args.balance, name=name,
+                         validate=False)
     seconds["hollow"] = time.perf_counter() - t
     topology = surface_topology(*h.shell)
     with StagedOutputs() as staged:

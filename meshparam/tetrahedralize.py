@@ -260,9 +260,12 @@ def _run_ftetwild(V, F, fraction, edge_length, epsilon, name, target):
                  edge_length=np.array([] if edge_length is None else [edge_length], dtype=np.float64))
         limit = _timeout()
         try:
-            proc = subprocess.run([sys.executable, "-m", _CHILD_MODULE, folder], cwd=folder, env=env,
-                                  stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                  timeout=limit)
+            from .progress import stage
+
+            with stage("fTetWild (a child process)"):
+                proc = subprocess.run([sys.executable, "-m", _CHILD_MODULE, folder], cwd=folder, env=env,
+                                      stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                      timeout=limit)
         except subprocess.TimeoutExpired:  # run() has killed the child
             raise MeshValidationError(
                 f"{name} (tetrahedralizing)", "tetrahedralization_failed",

@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from ..progress import advance
 from ..geometry import corner_edges, cross_columns, dot_columns, element_columns
 
 __all__ = ["refine_area_lbfgs", "ratio_energy"]
@@ -220,6 +221,7 @@ def refine_area_lbfgs(U, F, source_areas, *, orientation, tolerance=0.0, history
                 S.pop(0), Y.pop(0)
         U, E, G = X, E1, G1
         it += 1
+        advance()
         energies.append(E)
         if history is not None:
             history.append(E)

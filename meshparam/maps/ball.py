@@ -12,6 +12,7 @@ from ..geometry import face_areas
 from ..errors import MeshValidationError
 from ..amg import RTOL as AMG_RTOL, AMGDirichletSolver, amg_available
 from ..params import check_options
+from ..progress import advance, stage
 from ..solvers import DirichletSolver, SolverName
 from ..tetbijectivity import inverted_tet_mask, tet_volume_metrics
 from ..tetlaplacian import TetLaplacianPattern, tet_volumes
@@ -267,11 +268,12 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
         method in ("refined", "fast") and boundary_method == "refined" and not boundary_bound) else {}
     # without the SEM's barrier L-BFGS stage: its boundaries raised D on every corpus solid (slug 0.0055 ->
     # 0.087, cat 0.0031 -> 0.0093) and left the octopus more tets inverted (docs/decisions.md D10)
-    sphere = spherical_area_preserving_map(Vn[bverts], Fb_local, method=boundary_method, **boundary_kw,
-                                           descent=False,
-                                           solver="auto" if solver == "amg" else solver,
-                                           backend=backend, validate=False, name=f"{name} (boundary)",
-                                           return_result=True)
+    with stage("boundary map (SEM)"):
+        sphere = spherical_area_preserving_map(Vn[bverts], Fb_local, method=boundary_method, **boundary_kw,
+                                               descent=False,
+                                               solver="auto" if solver == "amg" else solver,
+                                               backend=backend, validate=False, name=f"{name} (boundary)",
+                                               return_result=True)
     timings["boundary_map"] = time.perf_counter() - t
     fixed = np.zeros(n, dtype=bool)
     fixed[bverts] = True
@@ -286,7 +288,8 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
         # tets with four boundary corners take their volume from the boundary map alone: made positive
         # on the sphere before the interior is placed (docs/decisions.md D8)
         t = time.perf_counter()
-        X, caps = untangle_cap_tets(X, T_work, fixed, Fb, vol_share, face_share)
+        with stage("cap tets made positive"):
+            X, caps = untangle_cap_tets(X, T_work, fixed, Fb, vol_share, face_share)
         timings["cap_tets"] = time.perf_counter() - t
 
     # harmonic extension (step 4)
@@ -303,7 +306,8 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
     else:
         dsolver = DirichletSolver(pattern, solver=solver, ordering="metis" if n > 20_000 else "amd")
     laplacian = _regularized(pattern, be.tet_laplacian_data(pattern, Vn, T_work), graph)
-    g = dsolver.solve(laplacian, fixed, X, what="VSEM harmonic map (Alg. 4.4, step 4)")
+    with stage("harmonic map (Alg. 4.4, step 4)"):
+        g = dsolver.solve(laplacian, fixed, X, what="VSEM harmonic map (Alg. 4.4, step 4)")
     check_finite(g, "VSEM")
     timings["harmonic"] = time.perf_counter() - t
 
@@ -316,25 +320,27 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
         cap = LARGE_ITERATIONS
     Eg = scaled_stretch_energy(vs, T_work, g)
     history = [Eg]
-    for _ in range(cap):
-        data = _regularized(pattern, be.tet_stretch_laplacian_data(pattern, Vn, T_work, g), graph)
-        f = dsolver.solve(data, fixed, g, what="VSEM iteration (4.20)")
-        Ef = scaled_stretch_energy(vs, T_work, f)
-        if method != "paper":
-            lam = 1.0
-            while not (np.isfinite(Ef) and Ef < Eg) and lam > 1e-3:
-                lam *= 0.5
-                f = g + lam * (f - g)
-                Ef = scaled_stretch_energy(vs, T_work, f)
-            if not (np.isfinite(Ef) and Ef < Eg):
+    with stage("iterations (4.20)", total=cap):
+        for _ in range(cap):
+            data = _regularized(pattern, be.tet_stretch_laplacian_data(pattern, Vn, T_work, g), graph)
+            f = dsolver.solve(data, fixed, g, what="VSEM iteration (4.20)")
+            Ef = scaled_stretch_energy(vs, T_work, f)
+            if method != "paper":
+                lam = 1.0
+                while not (np.isfinite(Ef) and Ef < Eg) and lam > 1e-3:
+                    lam *= 0.5
+                    f = g + lam * (f - g)
+                    Ef = scaled_stretch_energy(vs, T_work, f)
+                if not (np.isfinite(Ef) and Ef < Eg):
+                    break
+            elif not np.isfinite(Ef):
                 break
-        elif not np.isfinite(Ef):
-            break
-        delta = Eg - Ef
-        g, Eg = f, Ef
-        history.append(Eg)
-        if delta <= tolerance:
-            break
+            delta = Eg - Ef
+            g, Eg = f, Ef
+            history.append(Eg)
+            advance()
+            if delta <= tolerance:
+                break
     check_finite(g, "VSEM")
     timings["vsem"] = time.perf_counter() - t
     n_gn = 0
@@ -348,14 +354,16 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
         if large:
             log.info("%s: %d vertices: refinement skipped (above %d)", name, n, large_limit)
         if not skip_gn:
-            g, n_gn = refine_volume(g, T_work, vs, pattern, fixed, boundary_faces=Fb, max_iterations=gn_iterations,
-                                    solver=gn_solver, volume_tolerance=2e-3, rel_tolerance=GN_REL_TOLERANCE,
-                                    history=history)
+            with stage("Gauss-Newton", total=gn_iterations, unit="step"):
+                g, n_gn = refine_volume(g, T_work, vs, pattern, fixed, boundary_faces=Fb, max_iterations=gn_iterations,
+                                        solver=gn_solver, volume_tolerance=2e-3, rel_tolerance=GN_REL_TOLERANCE,
+                                        history=history)
         timings["gauss_newton"] = time.perf_counter() - t
         tangled = bool(inverted_tet_mask(g, T_work).any() or folded_faces(g, Fb).size)
         if tangled:
             t = time.perf_counter()
-            g, untangled = untangle_ball_map(g, T_work, fixed, Fb, vol_share, face_share)
+            with stage("untangling"):
+                g, untangled = untangle_ball_map(g, T_work, fixed, Fb, vol_share, face_share)
             wide = untangled["freed_vertices"] > WIDE_TANGLE_SHARE * n and not large
             very_wide = untangled["freed_vertices"] > VERY_WIDE_TANGLE_SHARE * n and not large
             timings["untangle"] = time.perf_counter() - t
@@ -367,16 +375,18 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
             # 0.77 without; spot_tet, 28 % inside: 0.0100 with it, 0.0096 without), there also after
             # an untangling of the cap tets alone, or where the tangle was very wide (VERY_WIDE_TANGLE_SHARE)
             t = time.perf_counter()
-            g, polish = polish_ball_map(g, T_work, fixed, Fb, vol_share, face_share,
-                                        iterations=int(min(3000, max(200, 3e6 / len(T_work)))))
+            with stage("barrier descent"):
+                g, polish = polish_ball_map(g, T_work, fixed, Fb, vol_share, face_share,
+                                            iterations=int(min(3000, max(200, 3e6 / len(T_work)))))
             if untangled is not None:
                 untangled["polish"] = polish
             timings["polish"] = time.perf_counter() - t
         if tangled and not skip_gn:
             t = time.perf_counter()
-            g, more = refine_volume(g, T_work, vs, pattern, fixed, boundary_faces=Fb,
-                                    max_iterations=gn_iterations, solver=gn_solver, volume_tolerance=2e-3,
-                                    rel_tolerance=GN_REL_TOLERANCE, history=history)
+            with stage("Gauss-Newton", total=gn_iterations, unit="step"):
+                g, more = refine_volume(g, T_work, vs, pattern, fixed, boundary_faces=Fb,
+                                        max_iterations=gn_iterations, solver=gn_solver, volume_tolerance=2e-3,
+                                        rel_tolerance=GN_REL_TOLERANCE, history=history)
             n_gn += more
             timings["gauss_newton"] += time.perf_counter() - t
         gn_after = method == "refined" and lbfgs and rough and not large
@@ -385,9 +395,10 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
             # swollen in the middle), which the L-BFGS's metric moves only slowly: Gauss-Newton steps of the
             # tet energy first, stopped on their progress (arm_17k_tet: D 0.193 -> 0.014; docs/decisions.md D11)
             t = time.perf_counter()
-            g, more = refine_volume(g, T_work, vs, pattern, fixed, boundary_faces=Fb,
-                                    max_iterations=gn_iterations, solver=gn_solver, volume_tolerance=2e-3,
-                                    rel_tolerance=GN_REL_TOLERANCE)  # its energy is not (4.18): not in history
+            with stage("Gauss-Newton", total=gn_iterations, unit="step"):
+                g, more = refine_volume(g, T_work, vs, pattern, fixed, boundary_faces=Fb,
+                                        max_iterations=gn_iterations, solver=gn_solver, volume_tolerance=2e-3,
+                                        rel_tolerance=GN_REL_TOLERANCE)  # its energy is not (4.18): not in history
             n_gn += more
             gn_after = more > 0
             timings["gauss_newton"] += time.perf_counter() - t
@@ -412,10 +423,11 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
                 precond = factory(g)
                 if not rough:  # ratios near 1 and staying so: the metric barely changes (the 12^3 cube:
                     factory = None  # the same D, 0.5 s more with the rebuilds)
-            g, lbfgs_info = refine_ball_lbfgs(g, T_work, fixed, Fb, vol_share, face_share, precond, metric_factory=factory,
-                                              iterations=its - star_its, star_iterations=star_its,
-                                              local_damping=very_wide and not boundary_bound,
-                                              keep_best=large_star, robust_star=very_wide, extend=extend)
+            with stage("L-BFGS", total=extend * its):
+                g, lbfgs_info = refine_ball_lbfgs(g, T_work, fixed, Fb, vol_share, face_share, precond, metric_factory=factory,
+                                                  iterations=its - star_its, star_iterations=star_its,
+                                                  local_damping=very_wide and not boundary_bound,
+                                                  keep_best=large_star, robust_star=very_wide, extend=extend)
             history.append(scaled_stretch_energy(vs, T_work, g))
             timings["lbfgs"] = time.perf_counter() - t
         left = int(inverted_tet_mask(g, T_work).sum())

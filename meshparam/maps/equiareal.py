@@ -7,6 +7,7 @@ from typing import Literal
 
 import numpy as np
 
+from ..progress import done, stage
 from ..bijectivity import folded_faces, repair_sphere_folds
 from ..geometry import face_areas
 from ..laplacian import stretch_corner_weights
@@ -274,7 +275,7 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
         U, n_sem = sem_iterations(Vn, F, pattern, dsolver, start, source_areas=source_areas,
                                   orientation=orientation, max_iterations=sem_iterations_max, tolerance=tolerance,
                                   radius=radius, stop_on_fold=True, history=history, backend=be)
-        timings["sem"] = time.perf_counter() - t
+        timings["sem"] = done("SEM iterations (Alg. 4.3)", time.perf_counter() - t, f"{n_sem} it")
         t = time.perf_counter()
         # Two paths to the refinement: the fold-free warm-up's map, and the published iteration's
         # (global steps, folds repaired), which far-from-equiareal starts need (limbs, blades: the
@@ -302,10 +303,11 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
                 candidates.append((Y, m_sem, m_gn, h))
 
         paths = [published_path, fold_free_path] if n_sem == 0 else [fold_free_path, published_path]
-        for run in paths:
-            run()
-            if candidates and np.sqrt(log_area_energy(candidates[-1][0], F, source_areas)) <= area_tolerance:
-                break
+        with stage("Gauss-Newton on the log area ratios", unit="step"):
+            for run in paths:
+                run()
+                if candidates and np.sqrt(log_area_energy(candidates[-1][0], F, source_areas)) <= area_tolerance:
+                    break
         sds = [area_ratios_sd(Vn, F, c[0]) for c in candidates]
         best = int(np.argmin(sds))
         (U, n_sem, n_gn, hist), sd = candidates[best], sds[best]
@@ -315,8 +317,9 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
             # still far from equiareal (crushed limbs): the barrier L-BFGS on the ratios themselves, until
             # within the band where the Gauss-Newton candidates end (the slower tail below it: D10)
             t = time.perf_counter()
-            X, n_descent = refine_area_lbfgs(U, F, source_areas, orientation=orientation,
-                                             tolerance=DESCENT_START * area_tolerance)
+            with stage("barrier L-BFGS on the area ratios"):
+                X, n_descent = refine_area_lbfgs(U, F, source_areas, orientation=orientation,
+                                                 tolerance=DESCENT_START * area_tolerance)
             if area_ratios_sd(Vn, F, X) < sd:
                 U = X
                 history.append(normalized_stretch_energy(U, F, source_areas))

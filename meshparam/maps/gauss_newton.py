@@ -17,6 +17,7 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
+from ..progress import advance
 from ..errors import NumericalError
 from ..solvers import SolverName, resolve_solver
 from ..threads import parallel_blas
@@ -240,6 +241,7 @@ def descend(U: np.ndarray, E: float, model, trial, *, max_iterations: int, rel_t
         gain = (E - En) / max(E, 1e-300)
         U, E = X, En
         steps += 1
+        advance()
         if on_step is not None:
             on_step(U, E)
         converged = np.sqrt(E) <= rms_tolerance or (gain < rel_tolerance and not widened)

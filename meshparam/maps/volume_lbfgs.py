@@ -42,6 +42,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from ..progress import advance
 from ..geometry import corner_edges, cross_columns, dot_columns, element_columns
 from ..threads import serial_blas
 
@@ -354,6 +355,7 @@ def preconditioned_lbfgs(fun, x: np.ndarray, precond, *, iterations: int, memory
         gain = (E - En) / max(abs(E), 1e-300)
         x, E, g, Kg = xn, En, gn, Kgn
         info["iterations"] = it + 1
+        advance()
         if refresh is not None:
             fresh = refresh(it + 1, x)
             if fresh is not None:
