@@ -194,7 +194,7 @@ def run_partition(args, console) -> int:
             from .apps.pictures import render_partition
 
             console.progress(f"drawing {folder / 'parts.png'}")
-            render_partition(part.surfaces, staged.path_for(folder / "parts.png"),
+            render_partition(part.surfaces, staged.path_for(folder / "parts.png"), shares=part.volumes,
                              title=f"{src.name}: {args.parts} parts of equal volume ({args.scheme}), "
                                    f"volume SD {part.volume_sd:.2g}")
             seconds["picture"] = time.perf_counter() - t

@@ -12,7 +12,7 @@ from .atomic import StagedOutputs
 from .cli import (Console, UsageError, _check_targets, _check_tet_target, _require_matplotlib, _resolve_solver,
                   _rounded, _validate, _write_report)
 from .errors import MeshReadError, MeshValidationError
-from .io import SURFACE_FORMATS, read_surface
+from .io import SURFACE_FORMATS, read_surface, surface_attributes
 from .params import check_options
 from .fields import BALL_CELL_FIELDS, BALL_POINT_FIELDS, ball_fields
 from .tetio import TET_FORMATS, read_tet_mesh, write_tet_mesh
@@ -111,6 +111,9 @@ def _read_surface_stage(src: Path, console: Console):
     V, F = read_surface(src)
     seconds = time.perf_counter() - t
     console.progress(f"reading {src} ({len(V)} vertices, {len(F)} faces) {seconds:.2f} s")
+    dropped = surface_attributes(src)
+    if dropped:
+        console.warning(f"{src.name} carries {'; '.join(dropped)}: not kept (the solid is made from the geometry)")
     return V, F, seconds
 
 

@@ -11,7 +11,7 @@ from .atomic import StagedOutputs
 from .cli import (Console, UsageError, _check_mesh_target, _check_targets, _require_matplotlib, _resolve_solver,
                   _validate)
 from .fields import SPHERE_FACE_FIELDS, sphere_fields
-from .io import read_surface, write_surface
+from .io import read_surface, surface_attributes, write_surface
 
 __all__ = ["run_sphere", "sphere_report", "written_radius_error"]
 
@@ -47,6 +47,11 @@ def run_sphere(args, console: Console) -> int:
     V, F = read_surface(src)
     seconds["read"] = time.perf_counter() - t
     console.progress(f"reading {src} ({len(V)} vertices, {len(F)} faces) {seconds['read']:.2f} s")
+    dropped = surface_attributes(src)
+    if dropped:
+        console.warning(f"{src.name} carries {'; '.join(dropped)}: OUT does not keep them (it holds the "
+                        f"{'geometry and the texture coordinates of --uv' if uv else 'map'}"
+                        f"{', and PLY the fields of the report' if out.suffix.lower() == '.ply' else ''})")
 
     info, seconds["validate"] = _validate(V, F, src.name, console)
     result, seconds["map"] = _map(V, F, method=args.method, algorithm=args.algorithm or "refined",
@@ -92,6 +97,7 @@ def run_sphere(args, console: Console) -> int:
         report = sphere_report(src, out, V, F, info, result, method=args.method,
                                algorithm=args.algorithm, solver=solver, seconds=seconds)
         report.update(written)
+        report["dropped_attributes"] = dropped
         report["output_fields"] = {"vertex": list(fields["vertex_data"]) if fields else [],
                                    "face": list(SPHERE_FACE_FIELDS) if fields else [],
                                    "wedge_uv": uv is not None}

@@ -162,6 +162,54 @@ def write_surface(path, V, F, *, atomic: bool = True, vertex_data=None, face_dat
             writer(fh, V, F)
 
 
+#: PLY properties that are the geometry (everything else a PLY carries is an attribute).
+_PLY_GEOMETRY = {"vertex": {"x", "y", "z"}, "face": {"vertex_indices", "vertex_index"}}
+
+
+def surface_attributes(path) -> list[str]:
+    """What the surface file ``path`` carries besides vertices and faces, as readable phrases (empty when
+    nothing): OBJ ``vt`` / ``vn`` lines and materials, PLY properties beyond the coordinates and the
+    corner lists (normals, colours, UVs, quality, ...), OFF's colours, normals and texture coordinates
+    (``C``/``N``/``ST`` headers). :func:`read_surface` reads only the geometry; the commands name these
+    as dropped.
+    """
+    path = Path(path)
+    ext = path.suffix.lower()
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(1 << 16)
+            data = head + fh.read() if ext == ".obj" else head
+    except OSError:
+        return []
+    found = []
+    if ext == ".obj":
+        for key, what in ((b"vt", "texture coordinates (vt)"), (b"vn", "normals (vn)")):
+            count = data.count(b"\n" + key + b" ") + data.startswith(key + b" ")
+            if count:
+                found.append(f"{count} {what}")
+        if b"\nmtllib " in data or data.startswith(b"mtllib ") or b"\nusemtl " in data:
+            found.append("materials (mtllib/usemtl)")
+    elif ext == ".ply" and b"end_header" in head:
+        element = None
+        extra = {}
+        for line in head[:head.index(b"end_header")].decode("ascii", "replace").splitlines():
+            tok = line.split()
+            if tok[:1] == ["element"] and len(tok) >= 2:
+                element = tok[1]
+            elif tok[:1] == ["property"] and element is not None and len(tok) >= 3:
+                name = tok[-1]
+                if name not in _PLY_GEOMETRY.get(element, set()):
+                    extra.setdefault(element, []).append(name)
+        for element, names in extra.items():
+            found.append(f"{element} properties {', '.join(names)}")
+    elif ext == ".off":
+        m = re.match(rb"[ \t\r\n]*(ST)?(C)?(N)?(4)?(n)?OFF", head)
+        if m:
+            found += [what for flag, what in ((m.group(1), "texture coordinates (ST)"), (m.group(2), "colours (C)"),
+                                              (m.group(3), "normals (N)")) if flag]
+    return found
+
+
 # --------------------------------------------------------------------------------------------------
 # shared helpers
 # --------------------------------------------------------------------------------------------------

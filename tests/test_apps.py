@@ -12,6 +12,7 @@ from meshparam.errors import MeshValidationError, ParameterError
 from meshparam.tetlaplacian import tet_volumes
 from meshparam.tetvalidation import boundary_faces, validate_tet_mesh
 from meshparam.validation import check_surface
+from conftest import icosphere
 from tetmeshes import ball_grid, cube_grid, shared_tet, symmetric_ball_grid
 
 ELLIPSOID = np.diag([2.0, 1.0, 0.5])
@@ -310,3 +311,21 @@ def test_pockets_of_the_level_set_join_the_region_around_them():
     expect = np.where(r < 0.35, 0, 1)
     np.testing.assert_array_equal(mesh.labels, expect)
     assert surface_topology(*mesh.region_surface(0))["components"] == 1
+
+
+def test_exploded_view_moves_every_part_the_same_distance_outwards():
+    from meshparam.apps.pictures import explode_offsets
+
+    V, F = icosphere(2)
+    parts = []
+    for sx in (-1, 1):
+        for sy in (-1, 1):
+            keep = ((np.sign(V[F].mean(axis=1)[:, 0]) == sx) & (np.sign(V[F].mean(axis=1)[:, 1]) == sy))
+            parts.append((V, F[keep]))  # the vertex array is shared; the centroid is of the used faces'
+    parts = [(V[np.unique(Fp)], Fp) for _, Fp in parts]
+    moves = explode_offsets(parts, 0.9)
+    radius = np.linalg.norm(np.vstack([P for P, _ in parts]) - np.vstack([P for P, _ in parts]).mean(axis=0),
+                            axis=1).max()
+    for (P, _), m in zip(parts, moves):
+        assert np.linalg.norm(m) == pytest.approx(0.9 * radius)
+        assert m @ (P.mean(axis=0)) > 0  # outwards

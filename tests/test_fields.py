@@ -176,3 +176,27 @@ def test_save_current_mesh_keeps_quality_and_colour(tmp_path):
     np.testing.assert_allclose(back.current_mesh().vertex_color_matrix()[:, 0], colours[:, 0], atol=1 / 255)
     written = save_current_mesh(ms, tmp_path / "m.obj")
     assert written["fields"] == [] and "vertex quality" in written["dropped"]
+
+
+def test_input_attributes_are_named_when_dropped(tmp_path, capsys):
+    from meshparam.io import surface_attributes
+
+    V, F = icosphere(2)
+    obj = tmp_path / "a.obj"
+    lines = ["mtllib a.mtl"] + [f"v {x} {y} {z}" for x, y, z in V] + ["vt 0.5 0.5"] * len(V)
+    lines += [f"vn {x} {y} {z}" for x, y, z in V] + [f"f {a}/{a}/{a} {b}/{b}/{b} {c}/{c}/{c}" for a, b, c in F + 1]
+    obj.write_text("\n".join(lines) + "\n")
+    assert surface_attributes(obj) == [f"{len(V)} texture coordinates (vt)", f"{len(V)} normals (vn)",
+                                       "materials (mtllib/usemtl)"]
+    ply = tmp_path / "c.ply"
+    write_surface(ply, V, F, vertex_data={"red": np.zeros(len(V), np.uint8)}, face_data={"quality": np.zeros(len(F))})
+    assert surface_attributes(ply) == ["vertex properties red", "face properties quality"]
+    off = tmp_path / "c.off"
+    off.write_text("COFF\n3 1 0\n0 0 0 255 0 0 255\n1 0 0 255 0 0 255\n0 1 0 255 0 0 255\n3 0 1 2\n")
+    assert surface_attributes(off) == ["colours (C)"]
+    write_surface(tmp_path / "plain.obj", V, F)
+    assert surface_attributes(tmp_path / "plain.obj") == []
+    # the command says so and records it
+    assert main(["sphere", str(obj), str(tmp_path / "s.obj"), "--report", str(tmp_path / "r.json"), "-q"]) == 0
+    assert "texture coordinates (vt)" in capsys.readouterr().err
+    assert json.loads((tmp_path / "r.json").read_text())["dropped_attributes"][1] == f"{len(V)} normals (vn)"

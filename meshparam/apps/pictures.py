@@ -16,8 +16,22 @@ from ..render import _camera, _figure_class, _rotation, new_figure, paint_faces
 __all__ = ["render_partition", "render_shell_section"]
 
 
-def render_partition(surfaces, path, *, title: str | None = None, explode: float = 0.25,
-                     max_faces: int = 80_000) -> Path:
+def explode_offsets(surfaces, explode: float) -> list:
+    """Each part's move in an exploded view: ``explode`` times the solid's radius, along the direction from
+    the centre of all the parts' vertices to the part's centroid (none for a part centred there)."""
+    allV = np.vstack([V for V, _ in surfaces])
+    centre = allV.mean(axis=0)
+    scale = max(float(np.linalg.norm(allV - centre, axis=1).max()), np.finfo(float).tiny)
+    moves = []
+    for V, _ in surfaces:
+        d = V.mean(axis=0) - centre
+        norm = float(np.linalg.norm(d))
+        moves.append(explode * scale * d / norm if norm > 1e-12 * scale else np.zeros(3))
+    return moves
+
+
+def render_partition(surfaces, path, *, title: str | None = None, explode: float = 0.9,
+                     max_faces: int = 80_000, shares=None) -> Path:
     """Write a PNG of the parts of a partition, one colour each, pulled apart, from two sides (Fig. 7.1).
 
     Parameters
@@ -27,7 +41,11 @@ def render_partition(surfaces, path, *, title: str | None = None, explode: float
     path : str or os.PathLike
         Output ``.png`` (written atomically).
     explode : float
-        Each part is moved away from the solid's centre by this fraction of its centroid's offset.
+        Each part is moved away from the solid's centre, along the direction of its centroid, by this
+        fraction of the solid's radius (the same distance for every part: parts whose centroids lie
+        near the centre are pulled apart as far as the others).
+    shares : sequence of float, optional
+        Each part's share of the volume, written beside it (with its index).
     """
     from matplotlib import colormaps
 
@@ -39,7 +57,9 @@ def render_partition(surfaces, path, *, title: str | None = None, explode: float
     centre = allV.mean(axis=0)
     scale = max(float(np.linalg.norm(allV - centre, axis=1).max()), np.finfo(float).tiny)
     colours = colormaps["tab10" if len(surfaces) <= 10 else "tab20"]
-    X = np.vstack([(V - centre + explode * (V.mean(axis=0) - centre)) / scale for V, _ in surfaces])
+    moves = explode_offsets(surfaces, explode)
+    X = np.vstack([(V - centre + m) / scale for (V, _), m in zip(surfaces, moves)])
+    labels = [(V.mean(axis=0) - centre + m) / scale for (V, _), m in zip(surfaces, moves)]
     rgba = np.vstack([np.repeat(np.asarray(colours(k % colours.N))[None, :], len(F), axis=0)
                       for k, (_, F) in enumerate(surfaces)])
     R = _camera(allV, allF)
@@ -49,6 +69,12 @@ def render_partition(surfaces, path, *, title: str | None = None, explode: float
         ax = fig.add_subplot(1, 2, i + 1)
         paint_faces(ax, X @ rot.T, allF, rgba, 1.0, max_faces, rng)
         ax.set_title(label, fontsize=10)
+        if shares is not None:
+            for k, (c, share) in enumerate(zip(labels, shares)):
+                p = rot @ c
+                ax.annotate(f"{k}: {100 * share:.2f}%", (p[0], p[1]), fontsize=8, ha="center", va="center",
+                            color="black", bbox=dict(boxstyle="round,pad=0.2", fc="white", ec=colours(k % colours.N),
+                                                     alpha=0.85))
     fig.suptitle(title or f"{len(surfaces)} parts", fontsize=11)
     write_atomic(path, lambda fh: fig.savefig(fh, format="png"))
     return path
