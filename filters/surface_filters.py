@@ -355,6 +355,48 @@ def compute_texcoord_by_spherical_parametrization(
             "seam_faces": int(seam.sum()), "uv_faces_not_positive": int((uv_signed_areas(UV) <= 0).sum())}
 
 
+@register(preconditions=(SPHERE_PARAMETRIZATION,))
+def generate_resampling_by_spherical_parametrization(
+        ctx, *, level: Annotated[int, Range(0, 8)] = 6) -> dict:
+    """The source surface of the current sphere map, sampled at the vertices of a level-``level`` icosphere.
+
+    Adds a new current layer with the icosphere's faces and, for each of its vertices, the point of the
+    source surface that the sphere map takes there (:func:`meshparam.resample.resample_surface`): every
+    surface resampled at the same level is in one-to-one correspondence, vertex for vertex.
+
+    Parameters
+    ----------
+    level : int, default 6
+        Icosphere level: ``10 * 4**level + 2`` vertices (6: 40,962).
+
+    Returns
+    -------
+    dict
+        ``mesh_id`` (the new layer), ``source_mesh_id``, ``level``, ``samples``, and per sample the source
+        ``face`` and ``bary`` (barycentric coordinates), to carry any per-vertex attribute over.
+
+    Raises
+    ------
+    FilterPreconditionError
+        The current mesh is not a sphere map made by a ``generate_spherical_*`` filter, or its source
+        was removed or changed.
+    """
+    import numpy as np
+    import pymeshlab
+
+    from meshparam.resample import icosphere, resample_surface
+
+    rec = ctx.record()
+    U, F = ctx.arrays()
+    V, _ = ctx.arrays(rec.source_id)
+    P, G = icosphere(level)
+    X, face, bary = resample_surface(V, F, U, P)
+    label = ctx.ms.mesh(rec.source_id).label() or f"mesh {rec.source_id}"
+    ctx.ms.add_mesh(pymeshlab.Mesh(X, G.astype(np.int32)), f"{label} (resampled, icosphere {level})")
+    return {"mesh_id": ctx.ms.current_mesh_id(), "source_mesh_id": rec.source_id, "level": int(level),
+            "samples": int(len(P)), "face": face, "bary": bary}
+
+
 # --------------------------------------------------------------------------------------------------
 #: Face attributes written by :func:`compute_scalar_by_parametrization_distortion_per_face`.
 FACE_ATTRIBUTES = ("angle_distortion_deg", "log2_area_ratio")

@@ -240,6 +240,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_app_subcommands(sub, parents=[common])
 
+    # a surface on an icosphere through its sphere map (meshparam.cli_resample)
+    from .cli_resample import add_subcommands as add_resample_subcommands
+
+    add_resample_subcommands(sub, parents=[common])
+
     # many meshes on Dask distributed (meshparam.cli_batch)
     from .cli_batch import add_subcommands as add_batch_subcommands
 
