@@ -13,7 +13,7 @@ import numpy as np
 
 from .errors import MeshParamError
 
-__all__ = ["icosphere", "locate_on_sphere", "resample_surface", "spharm_fit", "spharm_evaluate",
+__all__ = ["icosphere", "locate_on_sphere", "resample_surface", "SphereLocator", "spharm_fit", "spharm_evaluate",
            "MAX_ICOSPHERE_LEVEL"]
 
 #: Level 8: 655,362 vertices, 1,310,720 faces.
@@ -69,6 +69,53 @@ def _barycentric(U, F, faces, P):
     return b
 
 
+class SphereLocator:
+    """Point location in a sphere map, for many queries: the nearest-centroid tree is built once.
+
+    ``SphereLocator(U, F).locate(P)`` is :func:`locate_on_sphere`.
+    """
+
+    def __init__(self, U, F):
+        from scipy.spatial import cKDTree
+
+        self.U = np.asarray(U, dtype=np.float64)
+        self.F = np.asarray(F, dtype=np.int64)
+        centroids = self.U[self.F].mean(axis=1)
+        centroids /= np.linalg.norm(centroids, axis=1, keepdims=True)
+        self.tree = cKDTree(centroids)
+
+    def locate(self, P, *, candidates: int = 12, tolerance: float = 1e-9):
+        U, F = self.U, self.F
+        P = np.asarray(P, dtype=np.float64)
+        P = P / np.linalg.norm(P, axis=1, keepdims=True)
+        q = len(P)
+        face = np.full(q, -1, dtype=np.int64)
+        bary = np.zeros((q, 3))
+        todo = np.arange(q)
+        k = min(candidates, len(F))
+        while todo.size:
+            missed = []
+            for start in range(0, len(todo), LOCATE_CHUNK):  # bounded memory: chunks of the points
+                part = todo[start:start + LOCATE_CHUNK]
+                _, idx = self.tree.query(P[part], k=k)
+                idx = idx.reshape(len(part), -1)
+                b = _barycentric(U, F, idx, P[part])
+                worst = np.where(np.isnan(b).any(axis=2), -np.inf, b.min(axis=2))
+                best = worst.argmax(axis=1)
+                found = worst[np.arange(len(part)), best] >= -tolerance
+                face[part[found]] = idx[found, best[found]]
+                bary[part[found]] = b[found, best[found]]
+                missed.append(part[~found])
+            todo = np.concatenate(missed)
+            if k == len(F):
+                break
+            k = min(len(F), k * 8)
+        if todo.size:
+            raise MeshParamError(f"{todo.size} of {q} sphere points lie in no face of the map (first: {P[todo[0]]}): "
+                                 "it is not a bijective sphere map")
+        return face, bary
+
+
 def locate_on_sphere(U, F, P, *, candidates: int = 12, tolerance: float = 1e-9):
     """The face of the sphere map ``U`` whose spherical triangle holds each point ``P``, and where.
 
@@ -96,53 +143,20 @@ def locate_on_sphere(U, F, P, *, candidates: int = 12, tolerance: float = 1e-9):
     MeshParamError
         A point lies in no face: ``U`` is not a bijective sphere map of ``F``.
     """
-    from scipy.spatial import cKDTree
-
-    U = np.asarray(U, dtype=np.float64)
-    F = np.asarray(F, dtype=np.int64)
-    P = np.asarray(P, dtype=np.float64)
-    P = P / np.linalg.norm(P, axis=1, keepdims=True)
-    centroids = U[F].mean(axis=1)
-    centroids /= np.linalg.norm(centroids, axis=1, keepdims=True)
-    tree = cKDTree(centroids)
-    q = len(P)
-    face = np.full(q, -1, dtype=np.int64)
-    bary = np.zeros((q, 3))
-    todo = np.arange(q)
-    k = min(candidates, len(F))
-    while todo.size:
-        missed = []
-        for start in range(0, len(todo), LOCATE_CHUNK):  # bounded memory: chunks of the points
-            part = todo[start:start + LOCATE_CHUNK]
-            _, idx = tree.query(P[part], k=k)
-            idx = idx.reshape(len(part), -1)
-            b = _barycentric(U, F, idx, P[part])
-            worst = np.where(np.isnan(b).any(axis=2), -np.inf, b.min(axis=2))
-            best = worst.argmax(axis=1)
-            found = worst[np.arange(len(part)), best] >= -tolerance
-            face[part[found]] = idx[found, best[found]]
-            bary[part[found]] = b[found, best[found]]
-            missed.append(part[~found])
-        todo = np.concatenate(missed)
-        if k == len(F):
-            break
-        k = min(len(F), k * 8)
-    if todo.size:
-        raise MeshParamError(f"{todo.size} of {q} sphere points lie in no face of the map (first: {P[todo[0]]}): "
-                             "it is not a bijective sphere map")
-    return face, bary
+    return SphereLocator(U, F).locate(P, candidates=candidates, tolerance=tolerance)
 
 
-def resample_surface(V, F, U, P):
+def resample_surface(V, F, U, P, *, locator: SphereLocator | None = None):
     """The surface ``(V, F)`` sampled at the sphere points ``P`` through the inverse of its sphere map ``U``.
 
     Returns ``(X, face, bary)``: ``X[i] = bary[i] . V[F[face[i]]]`` (q, 3), the face and barycentric
     coordinates of :func:`locate_on_sphere` (any per-vertex attribute ``a`` of the surface resamples
-    the same way: ``(bary * a[F[face]]).sum(axis=1)``).
+    the same way: ``(bary * a[F[face]]).sum(axis=1)``). ``locator``: a :class:`SphereLocator` of
+    ``(U, F)`` kept for many calls.
     """
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
-    face, bary = locate_on_sphere(U, F, P)
+    face, bary = (locator or SphereLocator(U, F)).locate(P)
     X = np.einsum("qi,qij->qj", bary, V[F[face]])
     return X, face, bary
 

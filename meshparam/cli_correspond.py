@@ -1,0 +1,119 @@
+"""``meshparam correspond A B OUT``: every vertex of A to a point of B through both sphere maps."""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from . import cli as _cli
+from .atomic import StagedOutputs
+from .io import SURFACE_FORMATS, read_surface
+
+__all__ = ["add_subcommands"]
+
+
+def add_subcommands(sub, *, parents) -> None:
+    """Add ``correspond`` to the ``meshparam`` subparsers."""
+    formats = ", ".join(SURFACE_FORMATS)
+    p = sub.add_parser(
+        "correspond", parents=parents, help="map every vertex of one surface to a point of another (sphere maps)",
+        description="Map A and B onto the sphere (equiareal by default), align B's map to A's by the rotation that "
+                    "best matches the two shapes (or, with --landmarks, by the Möbius transformation taking A's "
+                    "landmarks to B's), and write for every vertex of A the face of B it lands in, its "
+                    "barycentric coordinates there and its position on B. A bijection when both maps are.")
+    p.add_argument("a", metavar="A", help=f"closed genus-0 surface ({formats})")
+    p.add_argument("b", metavar="B", help=f"closed genus-0 surface ({formats})")
+    p.add_argument("output", metavar="OUT", help="correspondence: .csv (vertex, face, b0, b1, b2, x, y, z) or .npz")
+    p.add_argument("--method", choices=_cli.METHODS, default="equiareal", help="sphere maps (default equiareal)")
+    p.add_argument("--landmarks", metavar="PAIRS.csv",
+                   help="vertex pairs 'a,b' (0-based rows of A and B), one a line, at least 3 (a header line is "
+                        "allowed)")
+    p.add_argument("--report", metavar="R.json", help="write a JSON report; '-' for stdout")
+    p.set_defaults(handler=run_correspond, command="correspond")
+
+
+def _read_pairs(path: Path, na: int, nb: int) -> np.ndarray:
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise _cli.UsageError(f"--landmarks {str(path)!r}: unreadable ({exc})") from None
+    pairs = []
+    for i, row in enumerate(csv.reader(io.StringIO(text)), 1):
+        if not row or not "".join(row).strip() or row[0].strip().startswith("#"):
+            continue
+        try:
+            a, b = (int(x) for x in row[:2])
+        except ValueError:
+            if not pairs and i == 1:
+                continue  # a header
+            raise _cli.UsageError(f"--landmarks {str(path)!r} line {i}: expected two vertex indices, got {row!r}") from None
+        if not (0 <= a < na and 0 <= b < nb):
+            raise _cli.UsageError(f"--landmarks {str(path)!r} line {i}: ({a}, {b}) outside A's {na} or B's {nb} vertices")
+        pairs.append((a, b))
+    if len(pairs) < 3:
+        raise _cli.UsageError(f"--landmarks {str(path)!r}: {len(pairs)} pairs; a Möbius alignment needs at least 3")
+    return np.array(pairs, dtype=np.int64)
+
+
+def run_correspond(args, console) -> int:
+    """Read and map both, align, locate, write (one staged output and the report)."""
+    from .cli_sphere import _map
+    from .correspond import correspond
+
+    t_start = time.perf_counter()
+    a, b, out = Path(args.a), Path(args.b), Path(args.output)
+    report_path = None if args.report in (None, "-") else Path(args.report)
+    if out.suffix.lower() not in (".csv", ".npz"):
+        raise _cli.UsageError(f"OUT {str(out)!r}: expected a .csv or .npz file")
+    _cli._check_targets(a, [("OUT", out), ("--report", report_path)])
+    _cli._check_targets(b, [("OUT", out)])
+    seconds = {}
+    surfaces = []
+    for path in (a, b):
+        t = time.perf_counter()
+        V, F = read_surface(path)
+        console.progress(f"reading {path} ({len(V)} vertices, {len(F)} faces) {time.perf_counter() - t:.2f} s")
+        _cli._validate(V, F, path.name, console)
+        result, s = _map(V, F, method=args.method, algorithm="refined", solver=_cli._resolve_solver("auto"),
+                         name=path.name, console=console)
+        seconds[f"map_{'a' if path is a else 'b'}"] = s
+        surfaces.append((V, F, result))
+    (VA, FA, ra), (VB, FB, rb) = surfaces
+    pairs = _read_pairs(Path(args.landmarks), len(VA), len(VB)) if args.landmarks else None
+    t = time.perf_counter()
+    console.progress("aligning the maps " + ("(Möbius through the landmarks)" if pairs is not None else "(rotation)"))
+    res = correspond(VA, FA, ra.U, VB, FB, rb.U, landmarks=pairs)
+    seconds["correspond"] = time.perf_counter() - t
+    with StagedOutputs() as staged:
+        target = staged.path_for(out)
+        if out.suffix.lower() == ".npz":
+            buf = io.BytesIO()
+            np.savez(buf, face=res["face"], bary=res["bary"], points=res["points"])
+            with open(target, "xb") as fh:
+                fh.write(buf.getvalue())
+        else:
+            with open(target, "x", encoding="utf-8", newline="") as fh:
+                w = csv.writer(fh)
+                w.writerow(["vertex", "face", "b0", "b1", "b2", "x", "y", "z"])
+                for i, (f, bb, p) in enumerate(zip(res["face"], res["bary"], res["points"])):
+                    w.writerow([i, int(f), *(repr(float(x)) for x in bb), *(repr(float(x)) for x in p)])
+        seconds["total"] = time.perf_counter() - t_start
+        report = {"meshparam_version": __version__, "command": "correspond", "a": str(a), "b": str(b),
+                  "output": str(out), "n_vertices_a": int(len(VA)), "n_vertices_b": int(len(VB)),
+                  "method": args.method, "alignment": res["alignment"],
+                  "rotation": None if res["rotation"] is None else np.asarray(res["rotation"]).tolist(),
+                  "shape_rms": res["rms"], "landmarks": None if pairs is None else int(len(pairs)),
+                  "landmark_error": res["landmark_error"],
+                  "maps": {"a": ra.metrics, "b": rb.metrics}, "seconds": _cli._rounded(seconds)}
+        text = _cli._write_report(staged, report_path, report)
+    extra = (f"landmark error {res['landmark_error']['sphere_angle_max_rad']:.2g} rad on the sphere"
+             if pairs is not None else f"normalised shape RMS distance {res['rms']:.4g}")
+    console.progress(f"done in {seconds['total']:.2f} s: {len(VA)} vertices of {a.name} on {b.name}, {extra}")
+    if args.report == "-":
+        console.result(text)
+    return 0
