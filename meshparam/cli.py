@@ -247,6 +247,9 @@ def build_parser() -> argparse.ArgumentParser:
     from .cli_correspond import add_subcommands as add_correspond_subcommands
 
     add_correspond_subcommands(sub, parents=[common])
+    from .cli_volume import add_subcommands as add_volume_subcommands
+
+    add_volume_subcommands(sub, parents=[common])
 
     # many meshes on Dask distributed (meshparam.cli_batch)
     from .cli_batch import add_subcommands as add_batch_subcommands

@@ -97,7 +97,7 @@ class SphereLocator:
             missed = []
             for start in range(0, len(todo), LOCATE_CHUNK):  # bounded memory: chunks of the points
                 part = todo[start:start + LOCATE_CHUNK]
-                _, idx = self.tree.query(P[part], k=k)
+                _, idx = self.tree.query(P[part], k=k, workers=-1)
                 idx = idx.reshape(len(part), -1)
                 b = _barycentric(U, F, idx, P[part])
                 worst = np.where(np.isnan(b).any(axis=2), -np.inf, b.min(axis=2))

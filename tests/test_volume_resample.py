@@ -1,0 +1,94 @@
+"""A solid's fields on a grid of the unit ball and back (meshparam.volume_resample, ``resample-volume``)."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from meshparam.cli import main
+from meshparam.tetio import write_tet_mesh
+from meshparam.volume_resample import BallLocator, ball_grid_points, field_on_grid, grid_to_solid
+
+from tetmeshes import ball_grid
+
+AXES = np.array([1.0, 1.5, 0.7])
+C = np.array([0.3, -1.0, 2.0])
+
+
+@pytest.fixture(scope="module")
+def solid():
+    """An ellipsoid solid whose ball map is the tetrahedralized unit ball it was scaled from."""
+    U, T = ball_grid(8)
+    return U * AXES, T, U
+
+
+def _held(U, T, n):
+    P = ball_grid_points(n)
+    tet, bary = BallLocator(U, T).locate(P)
+    return P, tet, bary
+
+
+def test_a_linear_field_is_exact_on_the_grid(solid):
+    V, T, U = solid
+    grid, share = field_on_grid(V, T, U, V @ C + 1.0, 20)
+    P, tet, bary = _held(U, T, 20)
+    held = tet >= 0
+    X = np.einsum("qi,qij->qj", bary[held], V[T[tet[held]]])
+    np.testing.assert_allclose(grid.reshape(-1)[held], X @ C + 1.0, atol=1e-12)
+    assert np.isnan(grid.reshape(-1)[~held]).all()
+    assert 0.95 < share <= 1.0  # the thin shell outside the inscribed polyhedron is not held
+
+
+def test_a_per_tet_field_is_constant_on_each_tet(solid):
+    V, T, U = solid
+    f = np.arange(len(T), dtype=float)
+    grid, _ = field_on_grid(V, T, U, f, 12, kind="tet")
+    _, tet, _ = _held(U, T, 12)
+    held = tet >= 0
+    np.testing.assert_array_equal(grid.reshape(-1)[held], f[tet[held]])
+
+
+def test_an_image_field_is_read_at_the_solids_points(solid):
+    V, T, U = solid
+    affine = np.diag([0.25, 0.25, 0.2, 1.0])
+    affine[:3, 3] = [-1.5, -2.0, -1.0]
+    ijk = np.stack(np.meshgrid(*(np.arange(s) for s in (14, 18, 12)), indexing="ij"), axis=-1).reshape(-1, 3)
+    xyz = ijk * np.diag(affine)[:3] + affine[:3, 3]
+    image = (xyz @ C).reshape(14, 18, 12)  # linear in space: trilinear reading is exact
+    grid, _ = field_on_grid(V, T, U, image, 16, kind="image", affine=affine)
+    P, tet, bary = _held(U, T, 16)
+    held = tet >= 0
+    X = np.einsum("qi,qij->qj", bary[held], V[T[tet[held]]])
+    np.testing.assert_allclose(grid.reshape(-1)[held], X @ C, atol=1e-12)
+
+
+def test_the_round_trip_error_falls_as_the_grid_is_refined(solid):
+    V, T, U = solid
+    f = np.sin(2 * V[:, 0]) * np.cos(V[:, 1]) + V[:, 2] ** 2
+    errors = []
+    for n in (12, 24, 48):
+        grid, _ = field_on_grid(V, T, U, f, n)
+        errors.append(float(np.sqrt(np.mean((grid_to_solid(grid, U) - f) ** 2))))
+    assert errors[1] < 0.75 * errors[0] and errors[2] < 0.75 * errors[1]
+    assert errors[2] < 0.02
+
+
+def test_cli_resample_volume(solid, tmp_path, capsys):
+    V, T, U = solid
+    write_tet_mesh(tmp_path / "s.mesh", V, T)
+    write_tet_mesh(tmp_path / "b.vtu", U, T)
+    np.save(tmp_path / "f.npy", V @ C)
+    argv = ["resample-volume", str(tmp_path / "s.mesh"), str(tmp_path / "b.vtu"), str(tmp_path / "f.npy")]
+    assert main(argv + [str(tmp_path / "g.npz"), "--grid", "24", "--report", str(tmp_path / "r.json"), "-q"]) == 0
+    with np.load(tmp_path / "g.npz") as z:
+        assert z["grid"].shape == (24, 24, 24) and z["back"].shape == (len(V),)
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["field_kind"] == "vertex" and report["round_trip_error"]["rms_relative"] < 0.05
+    np.save(tmp_path / "short.npy", np.zeros(5))
+    write_tet_mesh(tmp_path / "other.vtu", U, T[:-1])  # not the solid's tets
+    for bad in ([str(tmp_path / "s.mesh"), str(tmp_path / "b.vtu"), str(tmp_path / "short.npy")],
+                [str(tmp_path / "s.mesh"), str(tmp_path / "other.vtu"), str(tmp_path / "f.npy")]):
+        assert main(["resample-volume", *bad, str(tmp_path / "x.npz"), "-q"]) == 2
+    assert main(argv + [str(tmp_path / "x.npz"), "--grid", "1", "-q"]) == 2
+    assert not (tmp_path / "x.npz").exists()
