@@ -11,6 +11,7 @@ import numpy as np
 from . import __version__
 from . import cli as _cli
 from .atomic import StagedOutputs
+from .errors import MeshReadError
 from .tetio import TET_FORMATS, read_tet_mesh
 
 __all__ = ["add_subcommands"]
@@ -31,7 +32,8 @@ def add_subcommands(sub, *, parents) -> None:
     p.add_argument("ballmap", metavar="BALLMAP", help="its ball map: a tet mesh with SOLID's rows (meshparam ball's OUT)")
     p.add_argument("field", metavar="FIELD",
                    help="a .npy of one value (or row) per vertex or per tet, or a voxel image in SOLID's space: "
-                        "a .npz with 'image' (3-D) and 'affine' (4 x 4, voxel indices -> coordinates)")
+                        "a NIfTI .nii / .nii.gz (its affine from the header) or a .npz with 'image' (3-D) and "
+                        "'affine' (4 x 4, voxel indices -> coordinates)")
     p.add_argument("output", metavar="OUT", help="output .npz")
     p.add_argument("--grid", type=int, default=64, metavar="N", help=f"cells a side, 2 to {MAX_GRID} (default 64)")
     p.add_argument("--report", metavar="R.json", help="write a JSON report; '-' for stdout")
@@ -39,6 +41,22 @@ def add_subcommands(sub, *, parents) -> None:
 
 
 def _load_field(path: Path, n: int, k: int):
+    if path.name.lower().endswith((".nii", ".nii.gz")):  # a NIfTI image: its voxels and its affine (nibabel)
+        try:
+            import nibabel
+        except ImportError:
+            raise _cli.UsageError(f"FIELD {str(path)!r}: reading NIfTI needs nibabel (pip install nibabel)") from None
+        try:
+            img = nibabel.load(str(path))
+            image = np.asarray(img.get_fdata(), dtype=np.float64)
+            affine = np.asarray(img.affine, dtype=np.float64)
+        except Exception as exc:  # nibabel raises many types for a bad file
+            raise MeshReadError(path.name, f"not a readable NIfTI image ({type(exc).__name__}: {exc})") from None
+        if image.ndim == 4 and image.shape[3] == 1:
+            image = image[..., 0]
+        if image.ndim != 3:
+            raise MeshReadError(path.name, f"a NIfTI field must be a 3-D image, got shape {image.shape}")
+        return "image", image, affine
     try:
         data = np.load(path, allow_pickle=False)
     except (OSError, ValueError) as exc:
@@ -51,6 +69,8 @@ def _load_field(path: Path, n: int, k: int):
         if image.ndim != 3 or affine.shape != (4, 4) or not np.isfinite(affine).all():
             raise _cli.UsageError(f"FIELD {str(path)!r}: 'image' must be 3-D and 'affine' a finite 4 x 4 matrix")
         return "image", image, affine
+    if data.dtype.kind not in "fiub":
+        raise _cli.UsageError(f"FIELD {str(path)!r}: expected numbers, got dtype {data.dtype}")
     field = np.asarray(data, dtype=np.float64)
     if field.ndim not in (1, 2) or len(field) not in (n, k) or not np.isfinite(field).all():
         raise _cli.UsageError(f"FIELD {str(path)!r}: expected finite values, one per vertex ({n}) or per tet ({k}), "
@@ -75,6 +95,10 @@ def run_resample_volume(args, console) -> int:
         raise _cli.UsageError(f"BALLMAP {str(ballmap)!r} does not have SOLID's rows ({len(U)} vertices, {len(T2)} "
                               f"tets against {len(V)}, {len(T)}, or other tets)")
     kind, field, affine = _load_field(fpath, len(V), len(T))
+    if affine is not None and not (np.isfinite(affine).all() and abs(np.linalg.det(affine[:3, :3])) > 1e-300):
+        raise _cli.UsageError(f"FIELD {str(fpath)!r}: its affine is singular or not finite")
+    if not np.isfinite(field).all():
+        raise MeshReadError(fpath.name, f"the field holds {int((~np.isfinite(field)).sum())} values that are not finite")
     what = "an image" if kind == "image" else f"a per-{kind}"
     console.progress(f"sampling {what} field of {solid.name} ({len(V)} vertices, {len(T)} tets) on a "
                      f"{args.grid}^3 grid of the ball")

@@ -92,3 +92,30 @@ def test_cli_resample_volume(solid, tmp_path, capsys):
         assert main(["resample-volume", *bad, str(tmp_path / "x.npz"), "-q"]) == 2
     assert main(argv + [str(tmp_path / "x.npz"), "--grid", "1", "-q"]) == 2
     assert not (tmp_path / "x.npz").exists()
+
+
+def test_cli_reads_a_nifti_image_as_its_npz_twin(solid, tmp_path):
+    nibabel = pytest.importorskip("nibabel")
+    V, T, U = solid
+    write_tet_mesh(tmp_path / "s.mesh", V, T)
+    write_tet_mesh(tmp_path / "b.vtu", U, T)
+    affine = np.diag([0.25, 0.25, 0.2, 1.0])
+    affine[:3, 3] = [-1.5, -2.0, -1.0]
+    image = np.random.default_rng(0).random((14, 18, 12))
+    nibabel.Nifti1Image(image, affine).to_filename(str(tmp_path / "f.nii.gz"))
+    np.savez(tmp_path / "f.npz", image=image, affine=affine)
+    grids = []
+    for name in ("f.nii.gz", "f.npz"):
+        out = tmp_path / f"{name}.out.npz"
+        assert main(["resample-volume", str(tmp_path / "s.mesh"), str(tmp_path / "b.vtu"), str(tmp_path / name),
+                     str(out), "--grid", "10", "-q"]) == 0
+        with np.load(out) as z:
+            grids.append(z["grid"])
+    np.testing.assert_allclose(grids[0], grids[1], atol=1e-6, equal_nan=True)  # NIfTI stores float32
+    singular = affine.copy()
+    singular[2, 2] = 0.0
+    np.savez(tmp_path / "sing.npz", image=image, affine=singular)
+    (tmp_path / "bad.nii").write_bytes(b"not a nifti")
+    for name, code in (("sing.npz", 2), ("bad.nii", 3)):
+        assert main(["resample-volume", str(tmp_path / "s.mesh"), str(tmp_path / "b.vtu"), str(tmp_path / name),
+                     str(tmp_path / "x.npz"), "-q"]) == code, name
