@@ -57,7 +57,13 @@ def _read_pairs(path: Path, na: int, nb: int) -> np.ndarray:
         pairs.append((a, b))
     if len(pairs) < 3:
         raise _cli.UsageError(f"--landmarks {str(path)!r}: {len(pairs)} pairs; a Möbius alignment needs at least 3")
-    return np.array(pairs, dtype=np.int64)
+    pairs = np.array(pairs, dtype=np.int64)
+    for col, side in ((0, "A"), (1, "B")):
+        values, counts = np.unique(pairs[:, col], return_counts=True)
+        if (counts > 1).any():
+            raise _cli.UsageError(f"--landmarks {str(path)!r}: vertex {int(values[counts > 1][0])} of {side} is a "
+                                  "landmark twice (each landmark needs a vertex of its own)")
+    return pairs
 
 
 def run_correspond(args, console) -> int:
@@ -70,21 +76,29 @@ def run_correspond(args, console) -> int:
     report_path = None if args.report in (None, "-") else Path(args.report)
     if out.suffix.lower() not in (".csv", ".npz"):
         raise _cli.UsageError(f"OUT {str(out)!r}: expected a .csv or .npz file")
-    _cli._check_targets(a, [("OUT", out), ("--report", report_path)])
-    _cli._check_targets(b, [("OUT", out)])
+    landmarks = Path(args.landmarks) if args.landmarks else None
+    for src in (a, b) + ((landmarks,) if landmarks else ()):  # no output over any input
+        _cli._check_targets(src, [("OUT", out), ("--report", report_path)])
     seconds = {}
     surfaces = []
+    sizes = []
     for path in (a, b):
         t = time.perf_counter()
         V, F = read_surface(path)
-        console.progress(f"reading {path} ({len(V)} vertices, {len(F)} faces) {time.perf_counter() - t:.2f} s")
+        seconds[f"read_{'a' if path is a else 'b'}"] = time.perf_counter() - t
+        sizes.append(len(V))
+        surfaces.append((V, F))
+    # the landmarks checked before any map is computed
+    pairs = _read_pairs(landmarks, *sizes) if landmarks else None
+    mapped = []
+    for path, (V, F) in zip((a, b), surfaces):
+        console.progress(f"{path}: {len(V)} vertices, {len(F)} faces")
         _cli._validate(V, F, path.name, console)
         result, s = _map(V, F, method=args.method, algorithm="refined", solver=_cli._resolve_solver("auto"),
                          name=path.name, console=console)
         seconds[f"map_{'a' if path is a else 'b'}"] = s
-        surfaces.append((V, F, result))
-    (VA, FA, ra), (VB, FB, rb) = surfaces
-    pairs = _read_pairs(Path(args.landmarks), len(VA), len(VB)) if args.landmarks else None
+        mapped.append((V, F, result))
+    (VA, FA, ra), (VB, FB, rb) = mapped
     t = time.perf_counter()
     console.progress("aligning the maps " + ("(Möbius through the landmarks)" if pairs is not None else "(rotation)"))
     res = correspond(VA, FA, ra.U, VB, FB, rb.U, landmarks=pairs)

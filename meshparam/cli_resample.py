@@ -59,7 +59,8 @@ def run_resample(args, console) -> int:
                               f"{args.icosphere} has {10 * 4 ** args.icosphere + 2}: raise --icosphere")
     _cli._check_mesh_target(out, "OUT")
     coeffs = out.with_name(f"{out.stem}_spharm.npz") if args.spharm is not None else None
-    _cli._check_targets(src, [("OUT", out), ("--report", report_path), ("--spharm file", coeffs)])
+    for source in (src,) + ((Path(args.map),) if args.map else ()):  # no output over any input
+        _cli._check_targets(source, [("OUT", out), ("--report", report_path), ("--spharm file", coeffs)])
     seconds = {}
     t = time.perf_counter()
     V, F = read_surface(src)
@@ -74,8 +75,8 @@ def run_resample(args, console) -> int:
         if U.shape != V.shape or not np.array_equal(G, F):
             raise _cli.UsageError(f"--map {args.map!r}: not a map of {src.name} ({len(U)} vertices, {len(G)} faces "
                                   f"against {len(V)}, {len(F)}, or other faces)")
-        radius = float(np.abs(np.linalg.norm(U, axis=1) - 1.0).max())
-        if radius > 1e-6:
+        radius = float(np.abs(np.linalg.norm(U, axis=1) - 1.0).max()) if np.isfinite(U).all() else np.inf
+        if not radius <= 1e-6:
             raise _cli.UsageError(f"--map {args.map!r}: not on the unit sphere (a radius off 1 by {radius:.3g})")
         seconds["map"] = time.perf_counter() - t
         metrics = None
@@ -86,7 +87,7 @@ def run_resample(args, console) -> int:
     t = time.perf_counter()
     P, G = icosphere(args.icosphere)
     console.progress(f"resampling at the {len(P)} vertices of the level-{args.icosphere} icosphere")
-    X, face, bary = resample_surface(V, F, U, P)
+    X, face, bary = resample_surface(V, F, U, P, name=f"{args.map or src.name} (sphere map)")
     seconds["resample"] = time.perf_counter() - t
     spharm = None
     if args.spharm is not None:

@@ -11,7 +11,7 @@ import numpy as np
 from . import __version__
 from . import cli as _cli
 from .atomic import StagedOutputs
-from .errors import MeshReadError
+from .errors import MeshReadError, MeshValidationError
 from .tetio import TET_FORMATS, read_tet_mesh
 
 __all__ = ["add_subcommands"]
@@ -65,7 +65,11 @@ def _load_field(path: Path, n: int, k: int):
         with data:
             if "image" not in data or "affine" not in data:
                 raise _cli.UsageError(f"FIELD {str(path)!r}: a .npz field holds 'image' and 'affine'")
-            image, affine = np.asarray(data["image"], dtype=np.float64), np.asarray(data["affine"], dtype=np.float64)
+            try:
+                image = np.asarray(data["image"], dtype=np.float64)
+                affine = np.asarray(data["affine"], dtype=np.float64)
+            except (ValueError, TypeError) as exc:
+                raise _cli.UsageError(f"FIELD {str(path)!r}: 'image' and 'affine' must be numbers ({exc})") from None
         if image.ndim != 3 or affine.shape != (4, 4) or not np.isfinite(affine).all():
             raise _cli.UsageError(f"FIELD {str(path)!r}: 'image' must be 3-D and 'affine' a finite 4 x 4 matrix")
         return "image", image, affine
@@ -88,15 +92,30 @@ def run_resample_volume(args, console) -> int:
         raise _cli.UsageError(f"--grid {args.grid}: expected an integer in [2, {MAX_GRID}]")
     if out.suffix.lower() != ".npz":
         raise _cli.UsageError(f"OUT {str(out)!r}: expected a .npz file")
-    _cli._check_targets(solid, [("OUT", out), ("--report", report_path)])
+    for source in (solid, ballmap, fpath):  # no output over any input
+        _cli._check_targets(source, [("OUT", out), ("--report", report_path)])
     V, T = read_tet_mesh(solid)
     U, T2 = read_tet_mesh(ballmap)
     if U.shape != V.shape or not np.array_equal(T, T2):
         raise _cli.UsageError(f"BALLMAP {str(ballmap)!r} does not have SOLID's rows ({len(U)} vertices, {len(T2)} "
                               f"tets against {len(V)}, {len(T)}, or other tets)")
+    if not np.isfinite(U).all():
+        raise MeshReadError(ballmap.name, "the ball map's coordinates are not all finite")
+    from .tetbijectivity import inverted_tet_mask
+
+    inverted = int(inverted_tet_mask(U, T, V=V).sum())
+    if inverted:
+        raise MeshValidationError(ballmap.name, "map_not_bijective", f"{inverted} tets of the ball map are inverted "
+                                  "(App. B.3): it has no inverse")
     kind, field, affine = _load_field(fpath, len(V), len(T))
-    if affine is not None and not (np.isfinite(affine).all() and abs(np.linalg.det(affine[:3, :3])) > 1e-300):
-        raise _cli.UsageError(f"FIELD {str(fpath)!r}: its affine is singular or not finite")
+    if affine is not None and not (np.isfinite(affine).all() and abs(np.linalg.det(affine[:3, :3])) > 1e-300
+                                   and np.array_equal(affine[3], [0.0, 0.0, 0.0, 1.0])):
+        raise _cli.UsageError(f"FIELD {str(fpath)!r}: its affine must be finite, invertible and end in the row "
+                              "0 0 0 1")
+    if kind == "image" and min(field.shape) < 1:
+        raise _cli.UsageError(f"FIELD {str(fpath)!r}: the image is empty (shape {field.shape})")
+    if kind != "image" and field.ndim == 2 and field.shape[1] < 1:
+        raise _cli.UsageError(f"FIELD {str(fpath)!r}: rows of no value (shape {field.shape})")
     if not np.isfinite(field).all():
         raise MeshReadError(fpath.name, f"the field holds {int((~np.isfinite(field)).sum())} values that are not finite")
     what = "an image" if kind == "image" else f"a per-{kind}"

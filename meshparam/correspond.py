@@ -18,7 +18,13 @@ import numpy as np
 from .errors import MeshParamError
 from .resample import icosphere, locate_on_sphere, resample_surface
 
-__all__ = ["align_rotation", "landmark_mobius", "correspond"]
+__all__ = ["align_rotation", "landmark_mobius", "correspond", "LandmarkError"]
+
+
+class LandmarkError(MeshParamError):
+    """Landmarks that define no Möbius alignment: too few, repeated, out of range (exit 2)."""
+
+    exit_code = 2
 
 
 def _rotvec_matrix(w):
@@ -92,11 +98,14 @@ def align_rotation(VA, FA, UA, VB, FB, UB, *, level: int = 4):
 
 
 def _stereo(P):
-    """Stereographic projection from the north pole: unit vectors -> complex numbers."""
+    """Stereographic projection from the north pole: unit vectors -> complex numbers (the pole -> inf)."""
     P = np.asarray(P, dtype=float)
     P = P / np.linalg.norm(P, axis=-1, keepdims=True)
+    den = 1.0 - P[..., 2]
+    pole = den <= 1e-15
     with np.errstate(divide="ignore", invalid="ignore"):
-        return (P[..., 0] + 1j * P[..., 1]) / (1.0 - P[..., 2])
+        z = (P[..., 0] + 1j * P[..., 1]) / np.where(pole, 1.0, den)
+    return np.where(pole, complex(np.inf, 0.0), z)
 
 
 def _inverse_stereo(z):
@@ -116,11 +125,14 @@ def landmark_mobius(sources, targets):
     S = np.asarray(sources, dtype=float)
     T = np.asarray(targets, dtype=float)
     if S.shape != T.shape or S.ndim != 2 or S.shape[1] != 3 or len(S) < 3:
-        raise MeshParamError(f"landmarks: expected at least 3 pairs of points, got {S.shape} and {T.shape}")
+        raise LandmarkError(f"landmarks: expected at least 3 pairs of points, got {S.shape} and {T.shape}")
     S = S / np.linalg.norm(S, axis=1, keepdims=True)
     T = T / np.linalg.norm(T, axis=1, keepdims=True)
-    if np.linalg.matrix_rank(S, tol=1e-9) < 2 or len(np.unique(np.round(S, 12), axis=0)) < 3:
-        raise MeshParamError("landmarks: at least three distinct points are needed on each surface")
+    for X, side in ((S, "the first"), (T, "the second")):
+        distinct = len(np.unique(np.round(X, 12), axis=0))
+        if distinct != len(X):
+            raise LandmarkError(f"landmarks: {len(X) - distinct} repeated points on {side} surface: a Möbius "
+                                 "transformation is one-to-one, each landmark needs a point of its own")
     # planes whose poles are away from every landmark: rotate so that the pole is the direction
     # farthest from them
     def pole_rotation(X):
@@ -141,7 +153,7 @@ def landmark_mobius(sources, targets):
     _, _, Vh = np.linalg.svd(A / scale)
     a, b, c, d = Vh[-1].conj() / scale
     if abs(a * d - b * c) < 1e-14 * max(abs(a), abs(b), abs(c), abs(d)) ** 2:
-        raise MeshParamError("landmarks: no Möbius transformation takes them onto each other (degenerate fit)")
+        raise LandmarkError("landmarks: no Möbius transformation takes them onto each other (degenerate fit)")
 
     def g(P):
         zz = _stereo(np.asarray(P, dtype=float) @ RS.T)
@@ -180,9 +192,9 @@ def correspond(VA, FA, UA, VB, FB, UB, *, landmarks=None, level: int = 4) -> dic
     if landmarks is not None:
         L = np.asarray(landmarks, dtype=np.int64)
         if L.ndim != 2 or L.shape[1] != 2 or len(L) < 3:
-            raise MeshParamError(f"landmarks: expected (k >= 3, 2) vertex pairs, got shape {L.shape}")
+            raise LandmarkError(f"landmarks: expected (k >= 3, 2) vertex pairs, got shape {L.shape}")
         if L[:, 0].min() < 0 or L[:, 0].max() >= len(VA) or L[:, 1].min() < 0 or L[:, 1].max() >= len(VB):
-            raise MeshParamError("landmarks: a vertex index is outside its surface")
+            raise LandmarkError("landmarks: a vertex index is outside its surface")
         g, angle = landmark_mobius(UA[L[:, 0]], np.asarray(UB)[L[:, 1]])
         target = g(UA)
         out["alignment"] = "mobius"

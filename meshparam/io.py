@@ -764,7 +764,8 @@ def _ply_extras(data, count: int, what: str):
         values = np.asarray(values)
         if values.shape != (count,):
             raise MeshParamError(f"PLY {what} property {name!r}: expected shape ({count},), got {values.shape}")
-        if not str(name).isidentifier() or name in ("x", "y", "z", "vertex_indices", "n", "i"):
+        if (not str(name).isidentifier() or str(name).startswith("__") or
+                name in ("x", "y", "z", "vertex_indices", "vertex_index", "texcoord")):
             raise MeshParamError(f"PLY {what} property name {name!r} is not allowed")
         kind = ("f", 8) if values.dtype.kind == "f" and values.dtype.itemsize == 8 else (values.dtype.kind, values.dtype.itemsize)
         if kind not in _PLY_WRITE_TYPES:
@@ -786,8 +787,8 @@ def _write_ply(fh, V, F, vertex_data=None, face_data=None, wedge_uv=None):
     )
     fh.write(header.encode("ascii"))
     if vx:
-        vrec = np.empty(len(V), dtype=[("p", "<f8", (3,))] + [(name, npt) for name, _, npt, _ in vx])
-        vrec["p"] = V
+        vrec = np.empty(len(V), dtype=[("__p", "<f8", (3,))] + [(name, npt) for name, _, npt, _ in vx])
+        vrec["__p"] = V
         for name, _, _, values in vx:
             vrec[name] = values
         fh.write(vrec.tobytes())
@@ -795,13 +796,14 @@ def _write_ply(fh, V, F, vertex_data=None, face_data=None, wedge_uv=None):
         fh.write(np.ascontiguousarray(V, dtype="<f8").tobytes())
     if F.size and F.max() > np.iinfo(np.int32).max:
         raise MeshParamError(f"PLY output holds int32 indices; got index {F.max()}")
-    uv_fields = [("m", "u1"), ("uv", "<f4", (6,))] if wedge_uv is not None else []
-    rec = np.empty(len(F), dtype=[("n", "u1"), ("i", "<i4", (3,))] + uv_fields + [(name, npt) for name, _, npt, _ in fx])
-    rec["n"] = 3
-    rec["i"] = F
+    uv_fields = [("__m", "u1"), ("__uv", "<f4", (6,))] if wedge_uv is not None else []
+    rec = np.empty(len(F), dtype=[("__n", "u1"), ("__i", "<i4", (3,))] + uv_fields +
+                   [(name, npt) for name, _, npt, _ in fx])
+    rec["__n"] = 3
+    rec["__i"] = F
     if wedge_uv is not None:
-        rec["m"] = 6
-        rec["uv"] = wedge_uv.reshape(len(F), 6)
+        rec["__m"] = 6
+        rec["__uv"] = wedge_uv.reshape(len(F), 6)
     for name, _, _, values in fx:
         rec[name] = values
     fh.write(rec.tobytes())

@@ -11,15 +11,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import MeshParamError
+from .errors import MeshParamError, MeshValidationError
 
 __all__ = ["icosphere", "locate_on_sphere", "resample_surface", "SphereLocator", "spharm_fit", "spharm_evaluate",
            "MAX_ICOSPHERE_LEVEL"]
 
 #: Level 8: 655,362 vertices, 1,310,720 faces.
 MAX_ICOSPHERE_LEVEL = 8
-#: Points located at once (the candidates' arrays: about 1.5 KB a point with 12 candidates).
+#: Points located at once with 12 candidates (fewer with more: the candidates' arrays stay near 25 MB).
 LOCATE_CHUNK = 16384
+#: Most nearest-centroid candidates tried for a point; past them, the point is tested against every face.
+MAX_CANDIDATES = 96
 
 
 def icosphere(level: int = 3):
@@ -75,11 +77,21 @@ class SphereLocator:
     ``SphereLocator(U, F).locate(P)`` is :func:`locate_on_sphere`.
     """
 
-    def __init__(self, U, F):
+    def __init__(self, U, F, *, name: str = "sphere map"):
         from scipy.spatial import cKDTree
+
+        from .bijectivity import folded_faces
 
         self.U = np.asarray(U, dtype=np.float64)
         self.F = np.asarray(F, dtype=np.int64)
+        self.name = name
+        if not np.isfinite(self.U).all():
+            raise MeshValidationError(name, "non_finite", f"{int((~np.isfinite(self.U)).any(axis=1).sum())} rows of "
+                                      "the sphere map are not finite")
+        folds = folded_faces(self.U, self.F).size
+        if folds:  # a folded map has points in no face, or in two
+            raise MeshValidationError(name, "map_not_bijective", f"{folds} faces of the sphere map are folded "
+                                      "(App. B.1): it has no inverse")
         centroids = self.U[self.F].mean(axis=1)
         centroids /= np.linalg.norm(centroids, axis=1, keepdims=True)
         self.tree = cKDTree(centroids)
@@ -95,10 +107,16 @@ class SphereLocator:
         k = min(candidates, len(F))
         while todo.size:
             missed = []
-            for start in range(0, len(todo), LOCATE_CHUNK):  # bounded memory: chunks of the points
-                part = todo[start:start + LOCATE_CHUNK]
-                _, idx = self.tree.query(P[part], k=k, workers=-1)
-                idx = idx.reshape(len(part), -1)
+            chunk = max(256, LOCATE_CHUNK * candidates // k)
+            for start in range(0, len(todo), chunk):  # bounded memory: chunks of the points
+                part = todo[start:start + chunk]
+                if k < len(F) and k <= MAX_CANDIDATES:
+                    _, idx = self.tree.query(P[part], k=k, workers=-1)
+                    idx = idx.reshape(len(part), -1)
+                else:  # every face, a few points at a time (rare: points on edges the neighbours missed)
+                    self._every_face(P, part, face, bary, tolerance)
+                    missed.append(part[face[part] < 0])
+                    continue
                 b = _barycentric(U, F, idx, P[part])
                 worst = np.where(np.isnan(b).any(axis=2), -np.inf, b.min(axis=2))
                 best = worst.argmax(axis=1)
@@ -107,13 +125,26 @@ class SphereLocator:
                 bary[part[found]] = b[found, best[found]]
                 missed.append(part[~found])
             todo = np.concatenate(missed)
-            if k == len(F):
+            if k >= len(F) or k > MAX_CANDIDATES:
                 break
             k = min(len(F), k * 8)
         if todo.size:
-            raise MeshParamError(f"{todo.size} of {q} sphere points lie in no face of the map (first: {P[todo[0]]}): "
-                                 "it is not a bijective sphere map")
+            raise MeshValidationError(self.name, "map_not_bijective", f"{todo.size} of {q} sphere points lie in no "
+                                      f"face of the map (first: {P[todo[0]]}): it does not cover the sphere once")
         return face, bary
+
+    def _every_face(self, P, part, face, bary, tolerance):
+        step = max(1, 2_000_000 // max(len(self.F), 1))
+        everything = np.arange(len(self.F))
+        for i in range(0, len(part), step):
+            rows = part[i:i + step]
+            idx = np.broadcast_to(everything, (len(rows), len(everything)))
+            b = _barycentric(self.U, self.F, idx, P[rows])
+            worst = np.where(np.isnan(b).any(axis=2), -np.inf, b.min(axis=2))
+            best = worst.argmax(axis=1)
+            ok = worst[np.arange(len(rows)), best] >= -tolerance
+            face[rows[ok]] = best[ok]
+            bary[rows[ok]] = b[ok, best[ok]]
 
 
 def locate_on_sphere(U, F, P, *, candidates: int = 12, tolerance: float = 1e-9):
@@ -140,13 +171,14 @@ def locate_on_sphere(U, F, P, *, candidates: int = 12, tolerance: float = 1e-9):
 
     Raises
     ------
-    MeshParamError
-        A point lies in no face: ``U`` is not a bijective sphere map of ``F``.
+    MeshValidationError
+        ``U`` is not finite, has folded faces, or a point lies in no face: it is not a bijective sphere
+        map of ``F`` (exit 3 on the command line).
     """
     return SphereLocator(U, F).locate(P, candidates=candidates, tolerance=tolerance)
 
 
-def resample_surface(V, F, U, P, *, locator: SphereLocator | None = None):
+def resample_surface(V, F, U, P, *, locator: SphereLocator | None = None, name: str = "sphere map"):
     """The surface ``(V, F)`` sampled at the sphere points ``P`` through the inverse of its sphere map ``U``.
 
     Returns ``(X, face, bary)``: ``X[i] = bary[i] . V[F[face[i]]]`` (q, 3), the face and barycentric
@@ -156,7 +188,7 @@ def resample_surface(V, F, U, P, *, locator: SphereLocator | None = None):
     """
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
-    face, bary = (locator or SphereLocator(U, F)).locate(P)
+    face, bary = (locator or SphereLocator(U, F, name=name)).locate(P)
     X = np.einsum("qi,qij->qj", bary, V[F[face]])
     return X, face, bary
 
@@ -205,20 +237,27 @@ def spharm_fit(P, X, degree: int) -> dict:
     if (int(degree) + 1) ** 2 > len(P):
         raise MeshParamError(f"degree {degree} needs {(int(degree) + 1) ** 2} coefficients per coordinate, more "
                              f"than the {len(P)} samples: use a finer icosphere")
-    A = _real_sph_harm(int(degree), P / np.linalg.norm(P, axis=1, keepdims=True))
-    # the normal equations: on well-spread samples (an icosphere) A^T A is near (q / 4 pi) I (condition
-    # 1.3 at level 7, degree 20), and they cost a tenth of a QR factorization; lstsq where they are not
-    G = A.T @ A
+    P = P / np.linalg.norm(P, axis=1, keepdims=True)
+    # the normal equations, accumulated over chunks of samples (the whole basis matrix at level 8, degree
+    # 60 would take 20 GB): on well-spread samples (an icosphere) A^T A is near (q / 4 pi) I (condition
+    # 1.3 at level 7, degree 20) and costs a tenth of a QR factorization; lstsq where it is not
+    chunk = max(1, 4_000_000 // (int(degree) + 1) ** 2)
+    G, R = 0.0, 0.0
+    for i in range(0, len(P), chunk):
+        A = _real_sph_harm(int(degree), P[i:i + chunk])
+        G, R = G + A.T @ A, R + A.T @ X[i:i + chunk]
     try:
         import scipy.linalg as sla
 
         if np.linalg.cond(G) > 1e8:
             raise np.linalg.LinAlgError
-        C = sla.cho_solve(sla.cho_factor(G), A.T @ X)
+        C = sla.cho_solve(sla.cho_factor(G), R)
     except np.linalg.LinAlgError:
-        C, *_ = np.linalg.lstsq(A, X, rcond=None)
-    residual = A @ C - X
-    err = float(np.sqrt((residual ** 2).sum(axis=1).mean()))
+        C, *_ = np.linalg.lstsq(_real_sph_harm(int(degree), P), X, rcond=None)
+    sq = 0.0
+    for i in range(0, len(P), chunk):
+        sq += float(((_real_sph_harm(int(degree), P[i:i + chunk]) @ C - X[i:i + chunk]) ** 2).sum())
+    err = float(np.sqrt(sq / len(P)))
     return {"degree": int(degree), "coefficients": C, "rms_error": err}
 
 

@@ -67,6 +67,13 @@ def test_landmarks_map_onto_their_partners():
     assert err < 1e-9
     with pytest.raises(MeshParamError, match="at least 3"):
         landmark_mobius(U[:2], UB[:2])
+    with pytest.raises(MeshParamError, match="repeated"):
+        landmark_mobius(U[[0, 1, 2]], UB[[0, 1, 1]])
+    # a point at the chart's pole maps to a finite point (the stereographic infinity handled)
+    P, _ = icosphere(2)
+    g, err = landmark_mobius(P[[0, 1, 2]], P[[0, 1, 2]])
+    assert np.isfinite(g(P)).all() and err < 1e-9
+    np.testing.assert_allclose(g(P), P, atol=1e-9)  # three fixed points: the identity
 
 
 def test_cli_correspond(tmp_path, capsys):
@@ -87,5 +94,13 @@ def test_cli_correspond(tmp_path, capsys):
     assert main(["correspond", str(tmp_path / "a.obj"), str(tmp_path / "b.obj"), str(tmp_path / "d.csv"),
                  "--landmarks", str(tmp_path / "two.csv"), "-q"]) == 2
     assert "at least 3" in capsys.readouterr().err
-    assert main(["correspond", str(tmp_path / "a.obj"), str(tmp_path / "b.obj"), str(tmp_path / "d.txt"), "-q"]) == 2
     assert not (tmp_path / "d.csv").exists()
+    assert main(["correspond", str(tmp_path / "a.obj"), str(tmp_path / "b.obj"), str(tmp_path / "d.txt"), "-q"]) == 2
+    (tmp_path / "rep.csv").write_text("0,5\n1,5\n2,7\n")  # a vertex of B twice
+    assert main(["correspond", str(tmp_path / "a.obj"), str(tmp_path / "b.obj"), str(tmp_path / "d.csv"),
+                 "--landmarks", str(tmp_path / "rep.csv"), "-q"]) == 2
+    assert "twice" in capsys.readouterr().err
+    before = (tmp_path / "b.obj").read_bytes()  # no output over an input
+    assert main(["correspond", str(tmp_path / "a.obj"), str(tmp_path / "b.obj"), str(tmp_path / "d.csv"),
+                 "--report", str(tmp_path / "b.obj"), "-q"]) == 2
+    assert (tmp_path / "b.obj").read_bytes() == before

@@ -76,7 +76,7 @@ def test_a_map_that_is_not_bijective_is_refused():
     V, F = icosphere(3)
     U = V.copy()
     U[:, 2] = np.abs(U[:, 2])  # the southern half folded onto the northern
-    with pytest.raises(MeshParamError, match="lie in no face"):
+    with pytest.raises(MeshParamError, match="folded"):
         locate_on_sphere(U, F, -np.array([[0.1, 0.2, 1.0]]))
 
 
@@ -160,3 +160,36 @@ def test_resampling_filter():
     X = mesh.vertex_matrix()
     np.testing.assert_allclose((out["bary"][:, :, None] * (V * AXES)[F[out["face"]]]).sum(axis=1), X, atol=1e-12)
     assert np.abs(((X / AXES) ** 2).sum(axis=1) - 1.0).max() < 1e-2
+
+
+def test_cli_refuses_a_folded_map_and_outputs_over_inputs(tmp_path, capsys):
+    V, F = icosphere(3)
+    src = tmp_path / "e.obj"
+    write_surface(src, V * AXES, F)
+    U = V.copy()
+    U[:5] = -U[:5]  # five vertices sent to the antipodes: faces fold
+    write_surface(tmp_path / "fold.ply", U, F)
+    assert main(["resample", str(src), str(tmp_path / "o.obj"), "--icosphere", "2", "--map",
+                 str(tmp_path / "fold.ply"), "-q"]) == 3
+    assert "folded" in capsys.readouterr().err and not (tmp_path / "o.obj").exists()
+    write_surface(tmp_path / "map.ply", V, F)
+    before = (tmp_path / "map.ply").read_bytes()
+    assert main(["resample", str(src), str(tmp_path / "map.ply"), "--icosphere", "2", "--map",
+                 str(tmp_path / "map.ply"), "-q"]) == 2
+    assert (tmp_path / "map.ply").read_bytes() == before
+
+
+def test_seam_faces_take_their_far_corners_past_the_edge():
+    V, F = icosphere(3)
+    UV, seam = sphere_uv_of(V, F)
+    s = UV[seam][..., 0]
+    assert (s.max(axis=1) > 1.0).any()  # continued past s = 1, not wrapped across the image
+    spans = s.max(axis=1) - s.min(axis=1)
+    polar = np.abs(V[F[seam]][..., 2]).max(axis=1) > 0.8  # near a pole a face spreads over longitudes
+    assert (~polar).any() and spans[~polar].max() < 0.1
+
+
+def sphere_uv_of(V, F):
+    from meshparam.uv import sphere_uv
+
+    return sphere_uv(V, F, "equirectangular")

@@ -92,6 +92,13 @@ def test_cli_resample_volume(solid, tmp_path, capsys):
         assert main(["resample-volume", *bad, str(tmp_path / "x.npz"), "-q"]) == 2
     assert main(argv + [str(tmp_path / "x.npz"), "--grid", "1", "-q"]) == 2
     assert not (tmp_path / "x.npz").exists()
+    assert main(argv + [str(tmp_path / "f.npy"), "-q"]) == 2  # OUT over FIELD
+    Uinv = U.copy()
+    Uinv[np.argmin(np.linalg.norm(U, axis=1))] = [0.9, 0.0, 0.0]  # the centre pushed out: tets invert
+    write_tet_mesh(tmp_path / "inv.vtu", Uinv, T)
+    assert main(["resample-volume", str(tmp_path / "s.mesh"), str(tmp_path / "inv.vtu"), str(tmp_path / "f.npy"),
+                 str(tmp_path / "x.npz"), "-q"]) == 3
+    assert "inverted" in capsys.readouterr().err
 
 
 def test_cli_reads_a_nifti_image_as_its_npz_twin(solid, tmp_path):
