@@ -116,11 +116,17 @@ def tet_mesh(ms, mesh_id: int | None = None):
     return rec.V, rec.T
 
 
-def add_layer(ms, V, F, label: str, record: LayerRecord | None = None) -> int:
-    """Add ``(V, F)`` as a new current layer (``ms.add_mesh``, as native generate filters do), attach
-    ``record`` to it, and return its mesh id."""
+def add_layer(ms, V, F, label: str, record: LayerRecord | None = None, *, vertex_quality=None,
+              face_quality=None) -> int:
+    """Add ``(V, F)`` as a new current layer (``ms.add_mesh``, as native generate filters do), with the
+    given per-vertex and per-face quality, attach ``record`` to it, and return its mesh id."""
+    extra = {}
+    if vertex_quality is not None:
+        extra["v_scalar_array"] = np.ascontiguousarray(vertex_quality, dtype=np.float64)
+    if face_quality is not None:
+        extra["f_scalar_array"] = np.ascontiguousarray(face_quality, dtype=np.float64)
     ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.asarray(V, dtype=np.float64),
-                               face_matrix=np.asarray(F, dtype=np.int32)), label)
+                               face_matrix=np.asarray(F, dtype=np.int32), **extra), label)
     mid = ms.current_mesh_id()
     if record is not None:
         record.layer_V, record.layer_F = mesh_arrays(ms.current_mesh())
@@ -284,9 +290,9 @@ class FilterContext:
         """The side-store record of the current mesh (or of ``mesh_id``), stale or not."""
         return layer_record(self.ms, mesh_id)
 
-    def add_layer(self, V, F, label: str, record: LayerRecord | None = None) -> int:
+    def add_layer(self, V, F, label: str, record: LayerRecord | None = None, **quality) -> int:
         """See :func:`add_layer`."""
-        return add_layer(self.ms, V, F, label, record)
+        return add_layer(self.ms, V, F, label, record, **quality)
 
     def attach_tet_mesh(self, V, T, *, label: str, info: dict | None = None) -> int:
         """See :func:`attach_tet_mesh`."""

@@ -177,11 +177,28 @@ def _why_unrepairable(defects, topology, *, max_hole_size, keep_largest_componen
 
 # --------------------------------------------------------------------------------------------------
 def _add_sphere_layer(ctx, result, what: str) -> dict:
-    _, F = ctx.arrays()
+    import numpy as np
+
+    from meshparam.fields import sphere_fields
+
+    V, F = ctx.arrays()
     source = ctx.mesh_id
+    # the map layer's quality: log2 area ratio per vertex star and per face (meshparam.fields), as the
+    # PLY outputs carry it; the source layer gets the sphere position as a custom point attribute
+    vertex, face = sphere_fields(V, F, result.U)
+    src_mesh = ctx.ms.current_mesh()
     rec = new_record("sphere_map", source_id=source, info={"method": result.method})
-    mid = ctx.add_layer(result.U, F, f"{ctx.label} ({what})", rec)
-    return {"mesh_id": mid, "source_mesh_id": source, **result.report()}
+    mid = ctx.add_layer(result.U, F, f"{ctx.label} ({what})", rec, vertex_quality=vertex["quality"],
+                        face_quality=face["quality"])
+    # pymeshlab cannot replace an attribute: a second map of the same source names its layer
+    name = "sphere_position"
+    try:
+        src_mesh.vertex_custom_point_attribute_matrix(name)
+        name = f"sphere_position_{mid}"
+    except Exception:  # noqa: BLE001 - pymeshlab's "no such attribute"
+        pass
+    src_mesh.add_vertex_custom_point_attribute(np.ascontiguousarray(result.U, dtype=np.float64), name)
+    return {"mesh_id": mid, "source_mesh_id": source, "source_attribute": name, **result.report()}
 
 
 @register(preconditions=(CLOSED_GENUS0_SURFACE,))

@@ -200,3 +200,28 @@ def test_input_attributes_are_named_when_dropped(tmp_path, capsys):
     assert main(["sphere", str(obj), str(tmp_path / "s.obj"), "--report", str(tmp_path / "r.json"), "-q"]) == 0
     assert "texture coordinates (vt)" in capsys.readouterr().err
     assert json.loads((tmp_path / "r.json").read_text())["dropped_attributes"][1] == f"{len(V)} normals (vn)"
+
+
+def test_meshset_map_layer_has_quality_and_source_the_sphere_position():
+    pymeshlab = pytest.importorskip("pymeshlab")
+    from meshparam import filters
+
+    V, F = icosphere(3)
+    V = V * np.array([1.0, 1.5, 0.8])
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(V, F.astype(np.int32)), "ell")
+    out = filters.apply(ms, "generate_spherical_conformal_parametrization")
+    layer = ms.current_mesh()
+    U = layer.vertex_matrix()
+    vertex, face = sphere_fields(V, F, U)
+    np.testing.assert_allclose(layer.vertex_scalar_array(), vertex["quality"], atol=1e-12)
+    np.testing.assert_allclose(layer.face_scalar_array(), face["quality"], atol=1e-12)
+    assert np.abs(layer.vertex_scalar_array()).max() > 0.01  # not the 0.0 of a fresh layer
+    source = ms.mesh(out["source_mesh_id"])
+    assert out["source_attribute"] == "sphere_position"
+    np.testing.assert_allclose(source.vertex_custom_point_attribute_matrix("sphere_position"), U, atol=1e-15)
+    ms.set_current_mesh(out["source_mesh_id"])  # a second map of the same source: its own attribute
+    again = filters.apply(ms, "generate_spherical_area_preserving_parametrization")
+    assert again["source_attribute"] == f"sphere_position_{again['mesh_id']}"
+    np.testing.assert_allclose(source.vertex_custom_point_attribute_matrix(again["source_attribute"]),
+                               ms.current_mesh().vertex_matrix(), atol=1e-15)

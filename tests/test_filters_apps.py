@@ -133,7 +133,9 @@ def test_hollow_shell(chain):
     mesh = ms.current_mesh()
     assert mesh.selected_face_number() == 0, "the self-intersection selection is cleared"
     assert surface_topology(*store.mesh_arrays(mesh))["closed"]
-    assert ms.get_geometric_measures()["mesh_volume"] == pytest.approx((1 - 0.63) * chain["volume"], rel=1e-6)
+    # the shell's volume is what the capacity measured leaves (the capacity itself moves by the pockets' share)
+    assert ms.get_geometric_measures()["mesh_volume"] == pytest.approx((1 - out["capacity"]) * chain["volume"],
+                                                                       rel=1e-6)
     assert store.tet_mesh(ms) is None and out["n_tets"] > 0  # a printable surface, no tets attached
 
 
