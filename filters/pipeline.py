@@ -159,7 +159,27 @@ def check_pipeline(data, *, where: str = "pipeline") -> list[dict]:
             raise PipelineError(f"{where}: 'output' must be an object with 'mesh' and/or 'tet_mesh' file names")
         for key, value in output.items():
             _plain_name(f"{where}: output {key}", value)
+    _check_schema(data, where)
     return out
+
+
+def pipeline_schema() -> dict:
+    """The JSON Schema of pipeline files (``meshparam/filters/pipeline.schema.json``, shipped in the package;
+    editors validate pipeline files with it). :func:`check_pipeline` checks a pipeline against it after its
+    own checks, whose messages name the step and the filter."""
+    return json.loads((files("meshparam.filters") / "pipeline.schema.json").read_text(encoding="utf-8"))
+
+
+def _check_schema(data, where: str) -> None:
+    try:
+        import jsonschema
+    except ImportError:  # pragma: no cover - a dependency; the checks above hold without it
+        return
+    errors = sorted(jsonschema.Draft202012Validator(pipeline_schema()).iter_errors(data), key=lambda e: list(e.path))
+    if errors:
+        err = errors[0]
+        at = "/".join(str(p) for p in err.absolute_path) or "(top level)"
+        raise PipelineError(f"{where}: {at}: {err.message} (pipeline.schema.json)")
 
 
 def _our_params(at, name, params) -> dict:

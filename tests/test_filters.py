@@ -636,3 +636,20 @@ def test_cli_run(cli, tmp_path, capsys):
     assert cli("run", "repair_then_sphere_map", SPOT, tmp_path / "q",
                "--set", "meshing_repair_for_parametrization.max_hole_size=2") == 2
     assert cli("run", "repair_then_sphere_map", FERTILITY, tmp_path / "r") == 3
+
+
+def test_pipeline_schema_is_shipped_valid_and_used(tmp_path, capsys):
+    jsonschema = pytest.importorskip("jsonschema")
+    from meshparam.cli import main
+    from meshparam.filters.pipeline import PipelineError, check_pipeline, load_pipeline, pipeline_schema
+
+    schema = pipeline_schema()
+    jsonschema.Draft202012Validator.check_schema(schema)
+    for name, path in filters.shipped_pipelines().items():  # the shipped ones, JSON and TOML alike
+        jsonschema.validate(load_pipeline(path), schema)
+    bad = {"steps": [{"filter": "generate_spherical_conformal_parametrization"}], "description": 5}
+    with pytest.raises(PipelineError, match="description: 5 is not of type 'string'"):
+        check_pipeline(bad)
+    (tmp_path / "p.json").write_text(json.dumps(bad))
+    assert main(["run", str(tmp_path / "p.json"), str(need(SPOT)), str(tmp_path / "out")]) == 2
+    assert "pipeline.schema.json" in capsys.readouterr().err
