@@ -328,6 +328,15 @@ def generate_spherical_area_preserving_parametrization(
     return _add_sphere_layer(ctx, res, f"spherical area-preserving, {method}")
 
 
+def _map_and_source(ctx):
+    """``(record, V, U, F, label)`` of the current sphere map: its source's vertices, the map, the faces,
+    and the source layer's label."""
+    rec = ctx.record()
+    U, F = ctx.arrays()
+    V, _ = ctx.arrays(rec.source_id)
+    return rec, V, U, F, ctx.ms.mesh(rec.source_id).label() or f"mesh {rec.source_id}"
+
+
 @register(preconditions=(SPHERE_PARAMETRIZATION,))
 def compute_texcoord_by_spherical_parametrization(
         ctx, *, projection: Literal["equirectangular", "octahedral"] = "equirectangular") -> dict:
@@ -361,11 +370,8 @@ def compute_texcoord_by_spherical_parametrization(
 
     from meshparam.uv import sphere_uv, uv_signed_areas
 
-    rec = ctx.record()
-    U, F = ctx.arrays()
-    V, _ = ctx.arrays(rec.source_id)
+    rec, V, U, F, label = _map_and_source(ctx)
     UV, seam = sphere_uv(U, F, projection)
-    label = ctx.ms.mesh(rec.source_id).label() or f"mesh {rec.source_id}"
     mesh = pymeshlab.Mesh(V, F.astype(np.int32), w_tex_coords_matrix=np.ascontiguousarray(UV.reshape(-1, 2)))
     ctx.ms.add_mesh(mesh, f"{label} (textured, {projection})")
     return {"mesh_id": ctx.ms.current_mesh_id(), "source_mesh_id": rec.source_id, "projection": projection,
@@ -403,12 +409,9 @@ def generate_resampling_by_spherical_parametrization(
 
     from meshparam.resample import icosphere, resample_surface
 
-    rec = ctx.record()
-    U, F = ctx.arrays()
-    V, _ = ctx.arrays(rec.source_id)
+    rec, V, U, F, label = _map_and_source(ctx)
     P, G = icosphere(level)
     X, face, bary = resample_surface(V, F, U, P)
-    label = ctx.ms.mesh(rec.source_id).label() or f"mesh {rec.source_id}"
     ctx.ms.add_mesh(pymeshlab.Mesh(X, G.astype(np.int32)), f"{label} (resampled, icosphere {level})")
     return {"mesh_id": ctx.ms.current_mesh_id(), "source_mesh_id": rec.source_id, "level": int(level),
             "samples": int(len(P)), "face": face, "bary": bary}

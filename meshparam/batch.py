@@ -392,7 +392,7 @@ def _launch(argv, *, timeout, memory_limit, running: Path | None, cancel: Path |
     if tmpdir is not None:
         env["TMPDIR"] = str(tmpdir)
     t0 = time.perf_counter()
-    with open(os.devnull, "rb") as stdin, _temporary_file() as errfile:
+    with open(os.devnull, "rb") as stdin, tempfile.TemporaryFile() as errfile:
         proc = subprocess.Popen([sys.executable, "-c", _CHILD, str(os.getpid()), *argv], stdin=stdin,
                                 stdout=subprocess.DEVNULL, stderr=errfile, env=env, start_new_session=True)
         if running is not None:
@@ -434,14 +434,6 @@ def _launch(argv, *, timeout, memory_limit, running: Path | None, cancel: Path |
     if code is not None and code < 0:
         status = "crashed"
     return code, status, stderr, time.perf_counter() - t0, peak / 1e6
-
-
-@contextlib.contextmanager
-def _temporary_file():
-    import tempfile
-
-    with tempfile.TemporaryFile() as fh:
-        yield fh
 
 
 def _error_line(stderr: str) -> str:

@@ -14,10 +14,9 @@ from .metrics import angle_distortion
 from .tetbijectivity import inverted_tet_mask
 from .tetlaplacian import tet_volumes
 
-__all__ = ["sphere_fields", "ball_fields", "SPHERE_VERTEX_FIELDS", "SPHERE_FACE_FIELDS", "BALL_POINT_FIELDS",
+__all__ = ["sphere_fields", "ball_fields", "SPHERE_FACE_FIELDS", "BALL_POINT_FIELDS",
            "BALL_CELL_FIELDS"]
 
-SPHERE_VERTEX_FIELDS = ("quality", "source_x", "source_y", "source_z")
 SPHERE_FACE_FIELDS = ("quality", "angle_distortion_deg")
 BALL_POINT_FIELDS = ("source_position", "volume_ratio")
 BALL_CELL_FIELDS = ("sigma", "log2_sigma", "inverted")
