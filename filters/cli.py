@@ -270,8 +270,8 @@ def parse_filter_params(spec, tokens) -> tuple[dict, argparse.Namespace]:
     unknown = [t for t in tokens if _looks_like_option(t) and t.split("=", 1)[0] not in parser._option_string_actions]
     if unknown:
         wrong = unknown[0].split("=", 1)[0].lstrip("-")
-        valid = ", ".join(f"--{n.replace('_', '-')}" for n in spec.parameters) or "none"
-        raise FilterParameterError(spec.name, wrong, f"no such parameter; valid parameters: {valid}")
+        raise FilterParameterError(spec.name, wrong,
+                                   spec.unknown_detail(wrong, prefix="--", spell=lambda n: n.replace("_", "-")))
     ns = parser.parse_args(tokens)
     # parsed here, not by argparse (which would turn a FilterParameterError into "invalid value")
     params = {k[2:]: spec.parameters[k[2:]].parse(spec.name, v) for k, v in vars(ns).items() if k.startswith("p_")}

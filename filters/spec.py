@@ -262,13 +262,23 @@ class FilterSpec:
         """
         unknown = [k for k in params if k not in self.parameters]
         if unknown:
-            valid = ", ".join(self.parameters) or "none"
-            raise FilterParameterError(self.name, unknown[0],
-                                       f"no such parameter; valid parameters: {valid}")
+            raise FilterParameterError(self.name, unknown[0], self.unknown_detail(unknown[0]))
         values = {}
         for name, p in self.parameters.items():
             values[name] = p.check(self.name, params[name]) if name in params else p.default
         return values
+
+    def unknown_detail(self, name: str, prefix: str = "", spell=lambda n: n) -> str:
+        """Why ``name`` is refused: the valid parameters (``prefix`` and ``spell`` write them as the caller
+        does), led by the one meant where ``name`` is it with the words run together, as PyMeshLab writes
+        its own (``maxholesize`` for ``max_hole_size``)."""
+        squashed = name.replace("_", "").replace("-", "").lower()
+        meant = [n for n in self.parameters if n.replace("_", "") == squashed]
+        if meant:
+            return (f"no such parameter; did you mean {prefix}{spell(meant[0])}? (our filters' parameters are "
+                    f"snake_case, not run together as PyMeshLab's)")
+        valid = ", ".join(prefix + spell(n) for n in self.parameters) or "none"
+        return f"no such parameter; valid parameters: {valid}"
 
     def defaults(self) -> dict:
         """Default value of every parameter."""

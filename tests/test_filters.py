@@ -189,8 +189,10 @@ def test_unknown_filter_lists_valid_names_closest_first():
     ("meshing_repair_for_parametrization", {"max_hole_size": 2.5}, r"'max_hole_size': must be an int, got float"),
     ("meshing_repair_for_parametrization", {"max_hole_size": True}, r"'max_hole_size': must be an int, got bool"),
     ("meshing_repair_for_parametrization", {"keep_largest_component": "yes"}, r"must be a bool, got str"),
-    ("meshing_repair_for_parametrization", {"maxholesize": 30},
-     r"'maxholesize': no such parameter; valid parameters: max_hole_size, "),
+    ("meshing_repair_for_parametrization", {"holes": 30},
+     r"'holes': no such parameter; valid parameters: max_hole_size, "),
+    ("meshing_repair_for_parametrization", {"maxholesize": 30},  # PyMeshLab's spelling: the name meant
+     r"'maxholesize': no such parameter; did you mean max_hole_size\? \(our filters' parameters are snake_case"),
     ("generate_spherical_conformal_parametrization", {"tolerance": 0.0}, r"'tolerance': 0 is out of range \(0, inf\)"),
     ("generate_spherical_conformal_parametrization", {"tolerance": float("nan")}, r"'tolerance': must be finite"),
     ("generate_spherical_conformal_parametrization", {"solver": "mumps"},
@@ -591,6 +593,8 @@ def test_cli_apply_exit_codes(cli, tmp_path, capsys, monkeypatch):
     assert cli("apply", "meshing_repair_for_parametrization", cow, tmp_path / "x.obj", "--max-hole-size", "x") == 2
     assert cli("apply", "meshing_repair_for_parametrization", cow, tmp_path / "x.obj", "--holes", "3") == 2
     assert "'holes': no such parameter; valid parameters: --max-hole-size" in capsys.readouterr().err
+    assert cli("apply", "meshing_repair_for_parametrization", cow, tmp_path / "x.obj", "--maxholesize", "3") == 2
+    assert "'maxholesize': no such parameter; did you mean --max-hole-size?" in capsys.readouterr().err
     assert cli("apply", "meshing_repair_for_parametrisation", cow, tmp_path / "x.obj") == 2
     assert cli("apply", "meshing_repair_for_parametrization", cow, cow) == 2
     assert cli("apply", "meshing_repair_for_parametrization", cow, tmp_path / "x.xyz") == 2
