@@ -12,7 +12,7 @@ from .spec import Precondition
 from .store import is_stale, tet_mesh
 
 __all__ = ["CLOSED_GENUS0_SURFACE", "HAS_FACES", "SPHERE_PARAMETRIZATION", "TET_MESH_ATTACHED",
-           "BALL_PARAMETRIZATION"]
+           "BALL_PARAMETRIZATION", "sphere_map_layer_problem"]
 
 
 def _fail(ctx, text, defect, detail, *, defects=None, reason=None):
@@ -53,20 +53,36 @@ def _tet_attached(ctx, text):
               "not a solid (select the solid's layer with ms.set_current_mesh)")
 
 
-def _source_of(ctx, text, kinds: tuple, what: str):
-    _has_faces(ctx, text)
-    rec = ctx.record()
+def _map_problem(ctx, mesh_id: int, kinds: tuple, what: str):
+    """``(defect, detail)`` where layer ``mesh_id`` is not a valid map of ``kinds`` with its source, else None."""
+    if not ctx.ms.mesh_id_exists(mesh_id):
+        return "no_such_layer", f"there is no layer {mesh_id} in the MeshSet"
+    rec = ctx.record(mesh_id)
     if rec is None or rec.kind not in kinds or rec.source_id is None:
-        _fail(ctx, text, "not_a_parametrization", f"the current mesh is not a {what} made by this filter layer")
-    if is_stale(ctx.ms, ctx.mesh_id, rec):
-        _fail(ctx, text, "stale_parametrization", f"the current mesh was changed since the {what} was computed")
+        return "not_a_parametrization", f"is not a {what} made by this filter layer"
+    if is_stale(ctx.ms, mesh_id, rec):
+        return "stale_parametrization", f"was changed since the {what} was computed"
     if not ctx.ms.mesh_id_exists(rec.source_id):
-        _fail(ctx, text, "missing_source", f"its source mesh (id {rec.source_id}) was removed from the MeshSet")
-    _, F = ctx.arrays()
+        return "missing_source", f"has lost its source mesh (id {rec.source_id}): removed from the MeshSet"
+    _, F = ctx.arrays(mesh_id)
     Vs, Fs = ctx.arrays(rec.source_id)
     if len(Vs) != len(rec.layer_V) or not np.array_equal(Fs, F):
-        _fail(ctx, text, "changed_source", f"its source mesh (id {rec.source_id}) no longer has the map's rows")
-    return rec
+        return "changed_source", f"has a source mesh (id {rec.source_id}) that no longer has the map's rows"
+    return None
+
+
+def sphere_map_layer_problem(ctx, mesh_id: int) -> str | None:
+    """Why layer ``mesh_id`` is not a valid sphere map (or ball-map boundary) with its source, or None."""
+    problem = _map_problem(ctx, mesh_id, ("sphere_map", "ball_map"), "sphere parametrization")
+    return None if problem is None else problem[1]
+
+
+def _source_of(ctx, text, kinds: tuple, what: str):
+    _has_faces(ctx, text)
+    problem = _map_problem(ctx, ctx.mesh_id, kinds, what)
+    if problem is not None:
+        _fail(ctx, text, problem[0], f"the current mesh {problem[1]}")
+    return ctx.record()
 
 
 def _sphere_parametrization(ctx, text):

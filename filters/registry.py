@@ -27,7 +27,7 @@ import inspect
 
 import pymeshlab
 
-from . import app_filters, surface_filters, volume_filters  # noqa: F401 - registers the filters
+from . import app_filters, compare_filters, surface_filters, volume_filters  # noqa: F401 - registers the filters
 from .errors import FilterNameConflictError, UnknownFilterError
 from .spec import REGISTRY, FilterSpec
 from .store import FilterContext
