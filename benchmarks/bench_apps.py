@@ -27,7 +27,7 @@ import pymeshlab
 from meshparam.apps.hollow import hollow_shell
 from meshparam.apps.partition import equal_volume_partition
 from meshparam.cli_apps import surface_topology
-from meshparam.maps.ball import ball_volume_preserving_map
+from meshparam.maps.ball import ball_volume_preserving_map_result
 from meshparam.tetvalidation import validate_tet_mesh
 src = sys.argv[1]
 out = {}
@@ -42,7 +42,7 @@ else:
 out["tetrahedralize_s"] = time.perf_counter() - t
 T = validate_tet_mesh(V, T).T
 t = time.perf_counter()
-res = ball_volume_preserving_map(V, T, return_result=True)
+res = ball_volume_preserving_map_result(V, T)
 out.update(tets=int(len(T)), map_s=time.perf_counter() - t, D=res.metrics["total_volume_distortion"],
            inverted=res.metrics["inverted_tets"])
 U = res.U

@@ -24,7 +24,7 @@ CHILD = r"""
 import json, resource, sys, time
 import numpy as np
 sys.path.insert(0, sys.argv[3])
-from meshparam.maps.ball import ball_volume_preserving_map
+from meshparam.maps.ball import ball_volume_preserving_map_result
 from meshparam.tetio import read_tet_mesh
 src, method = sys.argv[1], sys.argv[2]
 if src.startswith("cube:") or src.startswith("deformed:"):
@@ -37,7 +37,7 @@ if src.startswith("cube:") or src.startswith("deformed:"):
 else:
     V, T = read_tet_mesh(src)
 t = time.perf_counter()
-res = ball_volume_preserving_map(V, T, method=method, return_result=True)
+res = ball_volume_preserving_map_result(V, T, method=method)
 t_map = time.perf_counter() - t
 m = res.metrics
 print(json.dumps({"tets": int(len(T)), "vertices": int(len(V)), "map_s": t_map,

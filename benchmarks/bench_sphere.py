@@ -38,7 +38,8 @@ from meshparam.maps.conformal import BEST_ANGLES
 kw = ({} if method == "conformal" else BEST_ANGLES if method == "conformal-best"
       else {"method": method.split("-", 1)[1]})
 fn(V, F, validate=False, **kw)  # warm-up run (imports, first-touch page faults)
-runs = [fn(V, F, validate=False, return_result=True, **kw) for _ in range(repeat)]
+result_fn = mp.spherical_conformal_map_result if method.startswith("conformal") else mp.spherical_area_preserving_map_result
+runs = [result_fn(V, F, validate=False, **kw) for _ in range(repeat)]
 times = sorted(r.timings["total"] for r in runs)
 res = min(runs, key=lambda r: r.timings["total"])
 print(json.dumps({"faces": int(F.shape[0]), "vertices": int(V.shape[0]), "read_s": t_read, "validate_s": t_val,

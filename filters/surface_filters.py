@@ -251,13 +251,13 @@ def generate_spherical_conformal_parametrization(ctx, *, max_iterations: Annotat
     NumericalError
         A solve was singular or non-finite.
     """
-    from meshparam import spherical_conformal_map
+    from meshparam import spherical_conformal_map_result
 
     V, F = ctx.arrays()
-    res = spherical_conformal_map(V, F, max_iterations=max_iterations, tolerance=tolerance, radius=radius,
+    res = spherical_conformal_map_result(V, F, max_iterations=max_iterations, tolerance=tolerance, radius=radius,
                                   mobius=mobius, laplacian=laplacian,
                                   repair=repair, solver=solver, backend=backend, validate=False,
-                                  name=ctx.label, return_result=True)
+                                  name=ctx.label)
     return _add_sphere_layer(ctx, res, "spherical conformal")
 
 
@@ -317,14 +317,14 @@ def generate_spherical_area_preserving_parametrization(
     NumericalError
         A solve was singular or non-finite, or folds remain (``'refined'``).
     """
-    from meshparam import spherical_area_preserving_map
+    from meshparam import spherical_area_preserving_map_result
 
     V, F = ctx.arrays()
-    res = spherical_area_preserving_map(V, F, method=method, cem_iterations=cem_iterations,
+    res = spherical_area_preserving_map_result(V, F, method=method, cem_iterations=cem_iterations,
                                         sem_iterations_max=sem_iterations_max, max_iterations=max_iterations,
                                         area_tolerance=area_tolerance, tolerance=tolerance, radius=radius,
                                         regularization=regularization, repair=repair, solver=solver,
-                                        backend=backend, validate=False, name=ctx.label, return_result=True)
+                                        backend=backend, validate=False, name=ctx.label)
     return _add_sphere_layer(ctx, res, f"spherical area-preserving, {method}")
 
 

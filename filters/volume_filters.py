@@ -149,15 +149,14 @@ def generate_ball_volume_preserving_parametrization(
     NumericalError
         A solve was singular or non-finite.
     """
-    from meshparam.maps.ball import ball_volume_preserving_map
+    from meshparam.maps.ball import ball_volume_preserving_map_result
 
     rec = ctx.record()
-    res = ball_volume_preserving_map(rec.V, rec.T, method=method,
+    res = ball_volume_preserving_map_result(rec.V, rec.T, method=method,
                                      max_iterations=None if max_iterations == 0 else max_iterations,
                                      tolerance=tolerance, boundary_method=boundary_method, gn_iterations=gn_iterations,
                                      lbfgs_iterations=None if lbfgs_iterations == 0 else lbfgs_iterations,
-                                     solver=solver, backend=backend, validate=True, name=ctx.label,
-                                     return_result=True)
+                                     solver=solver, backend=backend, validate=True, name=ctx.label)
     inverted = int(res.metrics.get("inverted_tets", 0))
     if inverted:
         log.warning("%s: %d of %d tets are inverted in the ball map", ctx.label, inverted, len(rec.T))

@@ -5,9 +5,9 @@ triangles, ``U`` the mapped vertices in the same row order.
 """
 from .errors import (BackendUnavailableError, MeshParamError, MeshReadError, MeshValidationError, NumericalError,
                      ParameterError)
-from .maps.conformal import spherical_conformal_map
-from .maps.equiareal import spherical_area_preserving_map
-from .maps.ball import ball_volume_preserving_map
+from .maps.conformal import spherical_conformal_map, spherical_conformal_map_result
+from .maps.equiareal import spherical_area_preserving_map, spherical_area_preserving_map_result
+from .maps.ball import ball_volume_preserving_map, ball_volume_preserving_map_result
 from .maps.result import MapResult
 from .apps import equal_volume_partition, hollow_shell
 
@@ -17,6 +17,9 @@ __all__ = [
     "spherical_conformal_map",
     "spherical_area_preserving_map",
     "ball_volume_preserving_map",
+    "spherical_conformal_map_result",
+    "spherical_area_preserving_map_result",
+    "ball_volume_preserving_map_result",
     "equal_volume_partition",
     "hollow_shell",
     "MapResult",

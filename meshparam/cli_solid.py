@@ -331,8 +331,8 @@ def _ball_map(V, info, *, method: str, solver: str, backend: str, name: str, con
 
     console.progress(f"mapping: volume-preserving (VSEM {method}, solver {solver}) ...")
     t = time.perf_counter()
-    result = ball.ball_volume_preserving_map(V, info.T, method=method, solver=solver, backend=backend,
-                                             validate=False, name=name, return_result=True)
+    result = ball.ball_volume_preserving_map_result(V, info.T, method=method, solver=solver, backend=backend,
+                                             validate=False, name=name)
     seconds = time.perf_counter() - t
     console.progress(f"  {result.iterations} iterations, {seconds:.2f} s")
     inverted = int(result.metrics.get("inverted_tets", 0))

@@ -163,18 +163,17 @@ def sphere_report(src: Path, out: Path | None, V, F, info, result, *, method: st
 
 def _map(V, F, *, method: str, algorithm: str, solver: str, name: str, console: Console, backend: str = "auto",
          best_angles: bool = False):
-    from . import spherical_area_preserving_map, spherical_conformal_map
+    from . import spherical_area_preserving_map_result, spherical_conformal_map_result
     from .maps.conformal import BEST_ANGLES
 
     console.progress(f"mapping: {_method_label(method, algorithm, solver)}{', best angles' if best_angles else ''} ...")
     t = time.perf_counter()
     if method == "conformal":
         quality = BEST_ANGLES if best_angles else {}
-        result = spherical_conformal_map(V, F, solver=solver, backend=backend, validate=False, name=name,
-                                         return_result=True, **quality)
+        result = spherical_conformal_map_result(V, F, solver=solver, backend=backend, validate=False, name=name, **quality)
     else:
-        result = spherical_area_preserving_map(V, F, method=algorithm, solver=solver, backend=backend,
-                                               validate=False, name=name, return_result=True)
+        result = spherical_area_preserving_map_result(V, F, method=algorithm, solver=solver, backend=backend,
+                                               validate=False, name=name)
     seconds = time.perf_counter() - t
     console.progress(f"  {result.iterations} iterations, {seconds:.2f} s")
     folds = result.metrics.get("folded_faces", 0)

@@ -53,8 +53,8 @@ def test_amg_refuses_a_singular_block():
 def test_ball_map_with_amg_agrees_with_cholesky():
     V, T = ball_grid(6)
     E = V * np.array([1.0, 1.4, 1.8])
-    direct = ball.ball_volume_preserving_map(E, T, method="paper", return_result=True)
-    amg = ball.ball_volume_preserving_map(E, T, method="paper", solver="amg", return_result=True)
+    direct = ball.ball_volume_preserving_map_result(E, T, method="paper")
+    amg = ball.ball_volume_preserving_map_result(E, T, method="paper", solver="amg")
     assert amg.info["volume_solver"] == "AMGDirichletSolver"
     assert np.abs(amg.U - direct.U).max() < 2e-4  # the AMG-CG tolerance
     assert amg.metrics["total_volume_distortion"] == pytest.approx(direct.metrics["total_volume_distortion"],
@@ -68,9 +68,9 @@ def test_large_solids_use_amg_and_skip_the_gauss_newton_stage(monkeypatch):
     monkeypatch.setattr(ball, "LBFGS_LARGE_VERTICES", 100)
     V, T = ball_grid(6)
     E = V * np.array([1.0, 1.4, 1.8]) + 0.1 * np.sin(2 * V)
-    paper = ball.ball_volume_preserving_map(E, T, method="paper", return_result=True).metrics
+    paper = ball.ball_volume_preserving_map_result(E, T, method="paper").metrics
     for method in ("refined", "newton"):
-        res = ball.ball_volume_preserving_map(E, T, method=method, return_result=True)
+        res = ball.ball_volume_preserving_map_result(E, T, method=method)
         assert res.info["volume_solver"] == "AMGDirichletSolver"
         assert res.info["gauss_newton"] == "skipped (large)" and res.info["gauss_newton_iterations"] == 0
         if method == "refined":  # a few vertex-star iterations after the line-searched ones
@@ -89,8 +89,8 @@ def test_mid_size_solids_get_the_lbfgs_with_an_amg_metric(monkeypatch):
     monkeypatch.setattr(ball, "AMG_METRIC_VERTICES", 100)
     V, T = ball_grid(6)
     E = V * np.array([1.0, 1.4, 1.8]) + 0.1 * np.sin(2 * V)
-    paper = ball.ball_volume_preserving_map(E, T, method="paper", return_result=True).metrics
-    res = ball.ball_volume_preserving_map(E, T, return_result=True)
+    paper = ball.ball_volume_preserving_map_result(E, T, method="paper").metrics
+    res = ball.ball_volume_preserving_map_result(E, T)
     assert res.info["volume_solver"] == "AMGDirichletSolver"
     assert res.info["lbfgs"]["iterations"] > 0 and res.info["lbfgs"]["star"]["iterations"] > 0
     assert inverted_tets(res.U, T) == 0

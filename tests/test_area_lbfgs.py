@@ -74,10 +74,10 @@ def test_sem_goes_on_to_the_descent_where_it_stays_far_from_equiareal():
     from meshparam.io import read_surface
 
     V, F = read_surface(MESHES / "knight_1k.off")
-    res = mp.spherical_area_preserving_map(V, F, return_result=True)
+    res = mp.spherical_area_preserving_map_result(V, F)
     assert res.info["descent_iterations"] > 0
     assert res.metrics["folded_faces"] == 0 and res.metrics["area_ratio_sd"] < 0.2
-    bunny = mp.spherical_area_preserving_map(*read_surface(MESHES / "bunny_7k.off"), return_result=True)
+    bunny = mp.spherical_area_preserving_map_result(*read_surface(MESHES / "bunny_7k.off"))
     assert bunny.info["descent_iterations"] > 0 and bunny.metrics["area_ratio_sd"] <= 2 * 0.008
-    planck = mp.spherical_area_preserving_map(*read_surface(MESHES / "max_planck_18k.obj"), return_result=True)
+    planck = mp.spherical_area_preserving_map_result(*read_surface(MESHES / "max_planck_18k.obj"))
     assert planck.info["descent_iterations"] == 0  # within 2 area_tolerance already: the stage does not run

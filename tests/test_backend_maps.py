@@ -4,7 +4,7 @@ import pytest
 
 import meshparam as mp
 from meshparam.backends import opencl_available
-from meshparam.maps.ball import ball_volume_preserving_map
+from meshparam.maps.ball import ball_volume_preserving_map_result
 
 from conftest import load
 from tetmeshes import shared_tet
@@ -13,11 +13,11 @@ needs_opencl = pytest.mark.skipif(not opencl_available(), reason="no OpenCL floa
 
 
 @needs_opencl
-@pytest.mark.parametrize("fn", [mp.spherical_conformal_map, mp.spherical_area_preserving_map])
+@pytest.mark.parametrize("fn", [mp.spherical_conformal_map_result, mp.spherical_area_preserving_map_result])
 def test_sphere_maps_agree_across_backends(fn):
     V, F = load("spot.obj")
-    a = fn(V, F, backend="numpy", return_result=True)
-    b = fn(V, F, backend="opencl", return_result=True)
+    a = fn(V, F, backend="numpy")
+    b = fn(V, F, backend="opencl")
     assert a.info["backend"]["backend"] == "numpy" and b.info["backend"]["backend"] == "opencl"
     assert np.abs(a.U - b.U).max() < 1e-9
 
@@ -26,8 +26,8 @@ def test_sphere_maps_agree_across_backends(fn):
 @pytest.mark.parametrize("method", ["paper", "newton", "refined"])
 def test_ball_map_agrees_across_backends(method):
     V, T = shared_tet("spot_tet.mesh")
-    a = ball_volume_preserving_map(V, T, method=method, backend="numpy", return_result=True)
-    b = ball_volume_preserving_map(V, T, method=method, backend="opencl", return_result=True)
+    a = ball_volume_preserving_map_result(V, T, method=method, backend="numpy")
+    b = ball_volume_preserving_map_result(V, T, method=method, backend="opencl")
     assert b.info["backend"]["backend"] == "opencl"
     if method == "refined":
         # the untangling and the L-BFGS (hundreds of line-searched steps each) turn the backends'
@@ -43,7 +43,7 @@ def test_ball_map_agrees_across_backends(method):
 def test_auto_picks_numpy_for_small_work(monkeypatch):
     monkeypatch.delenv("MESHPARAM_BACKEND", raising=False)
     V, F = load("knight_1k.off")
-    res = mp.spherical_conformal_map(V, F, return_result=True)
+    res = mp.spherical_conformal_map_result(V, F)
     assert res.info["backend"]["backend"] == "numpy"
 
 

@@ -5,7 +5,8 @@ import pytest
 from meshparam.errors import MeshValidationError
 from meshparam.backends import get_backend
 from meshparam.maps.ball import (CURVATURE_CLIP, GRAPH_REGULARIZATION, METRIC_SHIFT, _curvature_metric,
-                                  ball_volume_preserving_map, lbfgs_iteration_cap, normalize_solid)
+                                  ball_volume_preserving_map, ball_volume_preserving_map_result, lbfgs_iteration_cap,
+                                  normalize_solid)
 from meshparam.solvers import DirichletSolver
 from meshparam.maps.untangle import polish_ball_map, untangle_ball_map
 from meshparam.maps.volume_newton import refine_volume
@@ -30,7 +31,7 @@ def _contract(V, T, U):
 def test_ball_maps_nearly_to_itself():
     V, T = ball_grid(6)
     V0 = V.copy()
-    res = ball_volume_preserving_map(V, T, return_result=True)
+    res = ball_volume_preserving_map_result(V, T)
     _contract(V, T, res.U)
     assert res.metrics["total_volume_distortion"] < 1e-3
     assert res.metrics["volume_ratio_sd"] < 5e-3
@@ -42,8 +43,8 @@ def test_ellipsoid_refined_beats_published():
     # not equiareal: Alg. 4.4 (fixed equiareal boundary) cannot reach it, the gliding boundary can
     V, T = ball_grid(6)
     E = V * np.array([1.0, 1.5, 2.0])
-    paper = ball_volume_preserving_map(E, T, method="paper", return_result=True).metrics
-    refined = ball_volume_preserving_map(E, T, return_result=True)
+    paper = ball_volume_preserving_map_result(E, T, method="paper").metrics
+    refined = ball_volume_preserving_map_result(E, T)
     _contract(E, T, refined.U)
     assert refined.metrics["total_volume_distortion"] < 0.5 * paper["total_volume_distortion"]
     assert refined.metrics["total_volume_distortion"] < 2e-3
@@ -53,8 +54,8 @@ def test_deformed_cube_no_inversion_and_half_the_distortion():
     V, T = cube_grid(8)
     V = V - 0.5
     V = V + 0.08 * np.column_stack([np.sin(3 * V[:, 1]), np.sin(3 * V[:, 2]), np.sin(3 * V[:, 0])])
-    paper = ball_volume_preserving_map(V, T, method="paper", return_result=True).metrics
-    refined = ball_volume_preserving_map(V, T, return_result=True)
+    paper = ball_volume_preserving_map_result(V, T, method="paper").metrics
+    refined = ball_volume_preserving_map_result(V, T)
     _contract(V, T, refined.U)
     assert refined.metrics["boundary_folded_faces"] == 0
     assert refined.metrics["total_volume_distortion"] < 0.5 * paper["total_volume_distortion"]
@@ -62,8 +63,8 @@ def test_deformed_cube_no_inversion_and_half_the_distortion():
 
 def test_spot_tet_published_inverts_refined_does_not():
     V, T = shared_tet("spot_tet.mesh")
-    paper = ball_volume_preserving_map(V, T, method="paper", return_result=True).metrics
-    refined = ball_volume_preserving_map(V, T, return_result=True)
+    paper = ball_volume_preserving_map_result(V, T, method="paper").metrics
+    refined = ball_volume_preserving_map_result(V, T)
     assert paper["inverted_tets"] > 0  # Alg. 4.4 as published leaves inverted tets here
     _contract(V, T, refined.U)
     assert refined.metrics["boundary_folded_faces"] == 0
@@ -136,11 +137,11 @@ def _boundary_setup(V, T):
 
 def test_fast_and_newton_beat_the_paper_without_its_inverted_tets():
     V, T = shared_tet("spot_tet.mesh")
-    paper = ball_volume_preserving_map(V, T, method="paper", return_result=True)
+    paper = ball_volume_preserving_map_result(V, T, method="paper")
     assert paper.metrics["inverted_tets"] > 0
     D = {"paper": paper.metrics["total_volume_distortion"]}
     for method in ("fast", "newton"):
-        res = ball_volume_preserving_map(V, T, method=method, return_result=True)
+        res = ball_volume_preserving_map_result(V, T, method=method)
         _contract(V, T, res.U)
         assert res.metrics["boundary_folded_faces"] == 0
         D[method] = res.metrics["total_volume_distortion"]
@@ -208,7 +209,7 @@ def test_octopus_with_tets_all_on_the_boundary_maps_bijectively():
     # 1132 of its 1140 tets have all four vertices on the boundary: their volumes are set by the
     # boundary map alone, and the Gauss-Newton refinement left 109 of them inverted
     V, T = shared_tet("octopus_low_tet.mesh")
-    res = ball_volume_preserving_map(V, T, return_result=True)
+    res = ball_volume_preserving_map_result(V, T)
     _contract(V, T, res.U)
     assert res.metrics["boundary_folded_faces"] == 0
     caps = res.info["cap_tets"]  # the boundary map inverts some of them; made positive on the sphere

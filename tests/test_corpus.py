@@ -103,7 +103,7 @@ def test_equiareal_limbs_reach_the_authors_sd():
     import meshparam as mp
 
     V, F = read_surface(CORPUS / "cactus_11k.off")
-    res = mp.spherical_area_preserving_map(V, F, return_result=True)
+    res = mp.spherical_area_preserving_map_result(V, F)
     peer = [json.loads(line) for line in (CORPUS / "anchors.jsonl").read_text().splitlines()]
     sem = next(r for r in peer if r["mesh"] == "cactus_11k.off" and r["peer"] == "yueh_sem")
     assert res.metrics["folded_faces"] == 0

@@ -1,4 +1,6 @@
 """CEM and SEM: analytic cases, invariances, contracts (radius, rows, orientation, folds)."""
+import inspect
+
 import numpy as np
 import pytest
 
@@ -24,7 +26,7 @@ def _ellipsoid(a=1.0, b=1.5, c=2.0, level=3):
 
 def test_icosphere_maps_to_itself_conformal(ico3):
     V, F = ico3
-    res = mp.spherical_conformal_map(V, F, return_result=True)
+    res = mp.spherical_conformal_map_result(V, F)
     R = _best_rotation(V, res.U)
     assert np.abs(V @ R - res.U).max() < 5e-3
     m = res.metrics
@@ -35,7 +37,7 @@ def test_icosphere_maps_to_itself_conformal(ico3):
 
 def test_icosphere_maps_to_itself_equiareal(ico3):
     V, F = ico3
-    res = mp.spherical_area_preserving_map(V, F, return_result=True)
+    res = mp.spherical_area_preserving_map_result(V, F)
     R = _best_rotation(V, res.U)
     assert np.abs(V @ R - res.U).max() < 5e-3
     assert res.metrics["area_ratio_sd"] < 1e-3
@@ -45,11 +47,11 @@ def test_icosphere_maps_to_itself_equiareal(ico3):
 def test_ellipsoid_converges_under_refinement():
     # a smooth ellipsoid has an exact conformal and an exact equiareal sphere map: the
     # discrete distortion must shrink as the mesh is refined
-    c3, c4 = (mp.spherical_conformal_map(*_ellipsoid(level=lv), return_result=True).metrics for lv in (3, 4))
+    c3, c4 = (mp.spherical_conformal_map_result(*_ellipsoid(level=lv)).metrics for lv in (3, 4))
     # the Gauss-Newton refinement alone: the barrier descent after it (which area_tolerance=0 lets run)
     # goes on past the discretisation error at either level
-    e3, e4 = (mp.spherical_area_preserving_map(*_ellipsoid(level=lv), area_tolerance=0.0, max_iterations=8,
-                                               descent=False, return_result=True).metrics for lv in (3, 4))
+    e3, e4 = (mp.spherical_area_preserving_map_result(*_ellipsoid(level=lv), area_tolerance=0.0, max_iterations=8,
+                                               descent=False).metrics for lv in (3, 4))
     assert c4["angle_distortion_mean_deg"] < 0.6 * c3["angle_distortion_mean_deg"]
     assert c4["angle_distortion_mean_deg"] < 0.7
     assert e4["area_ratio_sd"] < 0.6 * e3["area_ratio_sd"] and e4["area_ratio_sd"] < 2e-3
@@ -59,15 +61,15 @@ def test_ellipsoid_converges_under_refinement():
     assert e4["angle_distortion_mean_deg"] > c4["angle_distortion_mean_deg"]
 
 
-@pytest.mark.parametrize("fn", [mp.spherical_conformal_map, mp.spherical_area_preserving_map])
+@pytest.mark.parametrize("fn", [mp.spherical_conformal_map_result, mp.spherical_area_preserving_map_result])
 def test_rigid_motion_and_scale_do_not_change_distortion(fn):
     V, F = load("spot.obj")
     th = 0.7
     R = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
     R = R @ np.array([[1, 0, 0], [0, np.cos(1.1), -np.sin(1.1)], [0, np.sin(1.1), np.cos(1.1)]])
     V2 = 37.0 * V @ R.T + np.array([5.0, -2.0, 100.0])
-    m1 = fn(V, F, return_result=True).metrics
-    m2 = fn(V2, F, return_result=True).metrics
+    m1 = fn(V, F).metrics
+    m2 = fn(V2, F).metrics
     for key in ("angle_distortion_mean_deg", "area_ratio_sd", "area_distortion"):
         assert np.isclose(m1[key], m2[key], rtol=1e-3, atol=1e-6), key
 
@@ -94,8 +96,8 @@ def test_inward_oriented_input_keeps_its_orientation():
 
 def test_paper_sem_is_worse_than_refined():
     V, F = load("spot.obj")
-    paper = mp.spherical_area_preserving_map(V, F, method="paper", max_iterations=20, return_result=True)
-    refined = mp.spherical_area_preserving_map(V, F, return_result=True)
+    paper = mp.spherical_area_preserving_map_result(V, F, method="paper", max_iterations=20)
+    refined = mp.spherical_area_preserving_map_result(V, F)
     assert refined.metrics["area_ratio_sd"] < 0.5 * paper.metrics["area_ratio_sd"]
     assert refined.metrics["folded_faces"] == 0
     # the energy history of the refined map decreases
@@ -105,7 +107,7 @@ def test_paper_sem_is_worse_than_refined():
 
 def test_cem_energy_decreases_and_result_report():
     V, F = load("bunny_7k.off")
-    res = mp.spherical_conformal_map(V, F, laplacian="cotangent", mobius="none", return_result=True)
+    res = mp.spherical_conformal_map_result(V, F, laplacian="cotangent", mobius="none")
     h = np.array(res.energy_history)
     # the conformal energy E_D - A of the start and the iterates: non-negative for the cotangent
     # Laplacian (E_D of a triangle is at least its area), far below the start's at the end, and the
@@ -160,8 +162,8 @@ def test_refined_sem_is_fold_free_where_the_published_one_folds():
     # on the 7K bunny, Alg. 4.3 as published folds faces (the paper reports folds on its bunny too),
     # which only the repair removes; the refined method never folds and ends with a lower SD
     V, F = load("bunny_7k.off")
-    paper = mp.spherical_area_preserving_map(V, F, method="paper", return_result=True)
-    refined = mp.spherical_area_preserving_map(V, F, return_result=True)
+    paper = mp.spherical_area_preserving_map_result(V, F, method="paper")
+    refined = mp.spherical_area_preserving_map_result(V, F)
     assert paper.repaired_faces > 0
     assert refined.metrics["folded_faces"] == 0
     assert refined.metrics["area_ratio_sd"] < paper.metrics["area_ratio_sd"]
@@ -225,14 +227,14 @@ def test_best_angle_options_on_the_icosphere_and_spot(ico3):
     from meshparam.maps.mobius import mobius_minimize_angles
 
     V, F = ico3
-    res = mp.spherical_conformal_map(V, F, laplacian="intrinsic_delaunay", mobius="angle", return_result=True)
+    res = mp.spherical_conformal_map_result(V, F, laplacian="intrinsic_delaunay", mobius="angle")
     R = _best_rotation(V, res.U)
     assert np.abs(V @ R - res.U).max() < 5e-3 and res.metrics["angle_distortion_mean_deg"] < 0.1
     assert res.info["best_angles"] is True
     V, F = load("spot.obj")
-    base = mp.spherical_conformal_map(V, F, laplacian="cotangent", mobius="area", return_result=True)
-    idt = mp.spherical_conformal_map(V, F, laplacian="intrinsic_delaunay", mobius="area", return_result=True)
-    best = mp.spherical_conformal_map(V, F, return_result=True)  # the defaults
+    base = mp.spherical_conformal_map_result(V, F, laplacian="cotangent", mobius="area")
+    idt = mp.spherical_conformal_map_result(V, F, laplacian="intrinsic_delaunay", mobius="area")
+    best = mp.spherical_conformal_map_result(V, F)  # the defaults
     a = [r.metrics["angle_distortion_mean_deg"] for r in (base, idt, best)]
     assert a[2] < a[1] <= a[0] and a[2] < a[0] - 0.05
     for r in (idt, best):
@@ -253,12 +255,12 @@ def test_extreme_start_damped_warm_up_knight():
     from such an extreme start the warm-up is damped locally (fold-free) instead of refused. The refined
     map stays fold-free and far closer to equiareal than without warm-up (SD 2.63 before this rule)."""
     V, F = load("knight_1k.off")
-    refined = mp.spherical_area_preserving_map(V, F, return_result=True)
+    refined = mp.spherical_area_preserving_map_result(V, F)
     assert refined.info["sem_iterations"] >= 1
     assert refined.metrics["folded_faces"] == 0
     assert refined.metrics["area_ratio_sd"] < 1.0
     # the rule only acts on extreme starts: the bunny's third step still ends its warm-up
-    bunny = mp.spherical_area_preserving_map(*load("bunny_7k.off"), return_result=True)
+    bunny = mp.spherical_area_preserving_map_result(*load("bunny_7k.off"))
     assert bunny.info["sem_iterations"] == 2
 
 
@@ -288,10 +290,27 @@ def test_tutte_start_when_the_iterated_starts_fold(monkeypatch):
     monkeypatch.setattr(equiareal, "repair_sphere_folds", repair)
     V, F = load("spot.obj")
     FOLD_ALL = False
-    res = mp.spherical_area_preserving_map(V, F, return_result=True)
+    res = mp.spherical_area_preserving_map_result(V, F)
     assert calls == [("cotangent", 2), ("uniform", 2), ("uniform", 0)]
     assert res.metrics["folded_faces"] == 0 and res.metrics["area_ratio_sd"] < 0.05
     calls.clear()
     FOLD_ALL = True
     with pytest.raises(NumericalError, match="Tutte"):
         mp.spherical_area_preserving_map(V, F)
+
+
+def test_each_map_has_one_return_type(ico3):
+    from meshparam.maps.result import MapResult
+
+    V, F = ico3
+    for fn in (mp.spherical_conformal_map, mp.spherical_area_preserving_map):
+        U = fn(V, F)
+        res = getattr(mp, fn.__name__ + "_result")(V, F)
+        assert isinstance(U, np.ndarray) and isinstance(res, MapResult)
+        np.testing.assert_array_equal(res.U, U)  # the same map
+        assert "return_result" not in inspect.signature(fn).parameters
+        assert inspect.signature(fn).return_annotation is np.ndarray
+        with pytest.raises(TypeError, match=rf"{fn.__name__}\(\) takes no return_result: call {fn.__name__}_result"):
+            fn(V, F, return_result=True)
+    with pytest.raises(TypeError, match="unexpected keyword argument 'radious'"):
+        mp.spherical_conformal_map_result(V, F, radious=1.5)

@@ -50,11 +50,11 @@ def mapped_solid(V, T, U=None, *, name: str = "mesh", method: str = "refined", s
         volume = float(np.abs(tet_volumes(V, Tp)).sum())
     seconds, metrics = 0.0, None
     if U is None:
-        from ..maps.ball import ball_volume_preserving_map
+        from ..maps.ball import ball_volume_preserving_map_result
 
         t = time.perf_counter()
-        result = ball_volume_preserving_map(V, Tp, method=method, solver=solver, backend=backend, validate=False,
-                                            name=name, return_result=True)
+        result = ball_volume_preserving_map_result(V, Tp, method=method, solver=solver, backend=backend, validate=False,
+                                            name=name)
         seconds = time.perf_counter() - t
         U, metrics = result.U, dict(result.metrics)
     U = np.asarray(U, dtype=np.float64)

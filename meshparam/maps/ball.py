@@ -17,8 +17,8 @@ from ..solvers import DirichletSolver, SolverName
 from ..tetbijectivity import inverted_tet_mask, tet_volume_metrics
 from ..tetlaplacian import TetLaplacianPattern, tet_volumes
 from .common import check_ball_image, check_finite, pick_backend
-from .equiareal import spherical_area_preserving_map
-from .result import MapResult
+from .equiareal import spherical_area_preserving_map_result
+from .result import MapResult, public_maps
 from .untangle import polish_ball_map, untangle_ball_map, untangle_cap_tets
 from .volume_lbfgs import SHIFT as METRIC_SHIFT, refine_ball_lbfgs
 from .volume_newton import refine_volume
@@ -160,7 +160,7 @@ def _regularized(data_pattern: TetLaplacianPattern, data: np.ndarray, graph: np.
     return data + GRAPH_REGULARIZATION * scale / max(np.abs(graph[data_pattern.diag_pos]).mean(), 1e-300) * graph
 
 
-def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newton", "paper"] = "refined",
+def _ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newton", "paper"] = "refined",
                                max_iterations: int | None = None, tolerance: float = 1e-6,
                                boundary_method: Literal["refined", "paper"] = "refined", gn_iterations: int = 30,
                                lbfgs_iterations: int | None = None,
@@ -206,7 +206,7 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
         :func:`scaled_stretch_energy`; the solid is scaled to volume 4 pi / 3 first).
     boundary_method : {"refined", "paper"}
         Method of the boundary's equiareal sphere map (:func:`meshparam.spherical_area_preserving_map`).
-    solver, backend, validate, name, return_result
+    solver, backend, validate, name
         As in :func:`meshparam.spherical_conformal_map`; ``backend`` also serves the boundary map.
         ``solver`` may also be ``"amg"``: the volume solves by AMG-preconditioned conjugate
         gradients (:mod:`meshparam.amg`) and an AMG V-cycle as the L-BFGS metric, which ``"auto"``
@@ -215,7 +215,7 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
 
     Returns
     -------
-    U : (n, 3) float array, or MapResult
+    U : (n, 3) float array
         Boundary vertices on the unit sphere, interior vertices inside, same rows as ``V``.
 
     Notes
@@ -269,11 +269,10 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
     # without the SEM's barrier L-BFGS stage: its boundaries raised D on every corpus solid (slug 0.0055 ->
     # 0.087, cat 0.0031 -> 0.0093) and left the octopus more tets inverted (docs/decisions.md D10)
     with stage("boundary map (SEM)"):
-        sphere = spherical_area_preserving_map(Vn[bverts], Fb_local, method=boundary_method, **boundary_kw,
+        sphere = spherical_area_preserving_map_result(Vn[bverts], Fb_local, method=boundary_method, **boundary_kw,
                                                descent=False,
                                                solver="auto" if solver == "amg" else solver,
-                                               backend=backend, validate=False, name=f"{name} (boundary)",
-                                               return_result=True)
+                                               backend=backend, validate=False, name=f"{name} (boundary)")
     timings["boundary_map"] = time.perf_counter() - t
     fixed = np.zeros(n, dtype=bool)
     fixed[bverts] = True
@@ -451,3 +450,8 @@ def ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "newt
                                            f"{n_gn} steps after the untangling" if method == "refined" and n_gn else
                                            f"not used ({method})" if method in ("refined", "fast") else None)})
     return res
+
+
+#: U alone, and the MapResult: one return type each
+ball_volume_preserving_map, ball_volume_preserving_map_result = public_maps(
+    _ball_volume_preserving_map, "ball_volume_preserving_map", "the vertices in the unit ball")

@@ -15,7 +15,7 @@ from ..solvers import DirichletSolver, SolverName
 from .common import (check_finite, check_sphere_image, orient_like_source, pick_backend, prepare_surface,
                      raise_folds_left)
 from .mobius import mobius_balance, mobius_minimize_angles
-from .result import MapResult
+from .result import MapResult, public_maps
 from .stereographic import inverse_stereographic, inversion, outer_set, stereographic
 
 log = logging.getLogger(__name__)
@@ -178,7 +178,7 @@ def conformal_core(V, F, Vn, orientation, *, max_iterations, tolerance, radius, 
     return U, pattern, dsolver, flipped
 
 
-def spherical_conformal_map(V, F, *, max_iterations: int = 50, tolerance: float = 1e-3, radius: float = 1.5,
+def _spherical_conformal_map(V, F, *, max_iterations: int = 50, tolerance: float = 1e-3, radius: float = 1.5,
                             mobius: bool | str = "angle", laplacian: str = "intrinsic_delaunay", repair: bool = True,
                             solver: SolverName = "auto",
                             backend: str = "auto", validate: bool = True, name: str = "mesh",
@@ -224,12 +224,10 @@ def spherical_conformal_map(V, F, *, max_iterations: int = 50, tolerance: float 
         Check the mesh first (:func:`meshparam.validation.validate_surface`).
     name : str
         Mesh name used in error messages.
-    return_result : bool
-        Return a :class:`MapResult` (with energies, timings, metrics) instead of ``U``.
 
     Returns
     -------
-    U : (n, 3) float array, or MapResult
+    U : (n, 3) float array
         Image on the unit sphere, same rows as ``V``, orientation of ``F`` preserved.
 
     Raises
@@ -297,3 +295,8 @@ def spherical_conformal_map(V, F, *, max_iterations: int = 50, tolerance: float 
                           "best_angles": {"laplacian": laplacian, "mobius": mobius} == BEST_ANGLES})
     res.metrics = sphere_distortion(V, F, U)
     return res
+
+
+#: U alone, and the MapResult: one return type each
+spherical_conformal_map, spherical_conformal_map_result = public_maps(
+    _spherical_conformal_map, "spherical_conformal_map", "the vertices on the unit sphere")

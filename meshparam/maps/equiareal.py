@@ -19,7 +19,7 @@ from .gauss_newton import vertex_element_incidence
 from .common import (check_finite, check_sphere_image, orient_like_source, pick_backend, prepare_surface,
                      raise_folds_left)
 from .conformal import conformal_core
-from .result import MapResult
+from .result import MapResult, public_maps
 from .stereographic import inverse_stereographic, inversion, outer_set, stereographic
 
 log = logging.getLogger(__name__)
@@ -152,7 +152,7 @@ def published_warm_up(Vn, F, pattern, dsolver, U, *, source_areas, orientation, 
     return out
 
 
-def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] = "refined",
+def _spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] = "refined",
                                   cem_iterations: int = 2, sem_iterations_max: int = 3, max_iterations: int = 10,
                                   warmup_stall: float = 0.005,
                                   area_tolerance: float = 0.008,
@@ -202,14 +202,14 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
     descent : bool
         ``"refined"`` only: whether the barrier L-BFGS stage may run (the ball map turns it off for a
         boundary that glides afterwards anyway).
-    repair, solver, backend, validate, name, return_result
+    repair, solver, backend, validate, name
         As in :func:`meshparam.spherical_conformal_map`. With ``method="paper"`` folds that
         the repair cannot remove are reported (a warning, and ``metrics["folded_faces"]``)
         rather than raised: that variant exists to show the published algorithm's result.
 
     Returns
     -------
-    U : (n, 3) float array, or MapResult
+    U : (n, 3) float array
 
     Notes
     -----
@@ -355,3 +355,8 @@ def spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] =
                           "factorizations": spent[0] + dsolver.factorizations + stats["factorizations"]})
     res.metrics = sphere_distortion(V, F, U)
     return res
+
+
+#: U alone, and the MapResult: one return type each
+spherical_area_preserving_map, spherical_area_preserving_map_result = public_maps(
+    _spherical_area_preserving_map, "spherical_area_preserving_map", "the vertices on the unit sphere")

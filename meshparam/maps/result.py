@@ -1,4 +1,4 @@
-"""Result object returned by the maps when ``return_result=True``."""
+"""Result object of the maps' ``*_result`` forms, and the helper that makes both public forms of a map."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -53,3 +53,42 @@ class MapResult:
             "metrics": self.metrics,
             **self.info,
         }
+
+
+def public_maps(impl, name: str, what: str):
+    """The two public forms of the map ``impl`` (whose last keyword is ``return_result``): ``name`` returns
+    the mapped vertices ``U``, ``name + "_result"`` the :class:`MapResult`; one return type each.
+
+    ``what`` says in a few words what ``U`` is, for the result form's docstring.
+    """
+    import functools
+    import inspect
+
+    sig = inspect.signature(impl)
+    params = [p for p in sig.parameters.values() if p.name != "return_result"]
+
+    def refuse(options):
+        if "return_result" in options:
+            raise TypeError(f"{name}() takes no return_result: call {name}_result(...) for the MapResult "
+                            f"(energies, timings, distortion figures), {name}(...) for U alone")
+
+    @functools.wraps(impl)
+    def array_form(*args, **options):
+        refuse(options)
+        return impl(*args, **options, return_result=False)
+
+    @functools.wraps(impl)
+    def result_form(*args, **options):
+        refuse(options)
+        return impl(*args, **options, return_result=True)
+
+    for fn, suffix, returns in ((array_form, "", np.ndarray), (result_form, "_result", MapResult)):
+        fn.__name__ = fn.__qualname__ = name + suffix
+        fn.__signature__ = sig.replace(parameters=params, return_annotation=returns)
+        del fn.__wrapped__  # inspect.signature reads __signature__, not the implementation's
+    result_form.__doc__ = (
+        f":func:`{name}`, returning its :class:`~meshparam.MapResult`: ``U`` ({what}), the energy after each "
+        f"iteration, the iterations, the seconds per stage, the faces repaired and the distortion figures "
+        f"(``metrics``).\n\nParameters, errors and notes: as :func:`{name}`.\n\nReturns\n-------\n"
+        f"MapResult\n")
+    return array_form, result_form
