@@ -238,7 +238,7 @@ def test_unexpected_error_exit_1(tmp_path, capsys, monkeypatch, debug):
     def broken(*args, **kwargs):
         raise RuntimeError("boom")
 
-    monkeypatch.setattr(meshparam, "spherical_conformal_map", broken)
+    monkeypatch.setattr(meshparam, "spherical_conformal_map_result", broken)
     monkeypatch.delenv("MESHPARAM_DEBUG", raising=False)
     argv = ["sphere", str(SPOT), str(tmp_path / "out.obj"), "--quiet"] + (["--debug"] if debug else [])
     assert main(argv) == 1

@@ -109,14 +109,14 @@ def test_a_map_with_inverted_tets_is_refused_unless_allowed(tmp_path, capsys, mo
     import meshparam.maps.ball as ball_module
     from meshparam.tetio import write_tet_mesh
 
-    real = ball_module.ball_volume_preserving_map
+    real = ball_module.ball_volume_preserving_map_result
 
     def leaves_two_inverted(*args, **kwargs):
         result = real(*args, **kwargs)
         result.metrics["inverted_tets"] = 2  # what the octopus solid's untangling leaves (12 there)
         return result
 
-    monkeypatch.setattr(ball_module, "ball_volume_preserving_map", leaves_two_inverted)
+    monkeypatch.setattr(ball_module, "ball_volume_preserving_map_result", leaves_two_inverted)
     src = tmp_path / "cube.mesh"
     write_tet_mesh(src, *cube_grid(3))
     out = tmp_path / "out" / "ball.mesh"

@@ -32,7 +32,7 @@ def _no_map(*args, **kwargs):
 
 @pytest.mark.parametrize("target", ["/proc/meshparam_out.off", "/proc/self/x/meshparam_out.off"])
 def test_an_unwritable_out_is_a_usage_error_before_the_map(monkeypatch, capsys, surface, target):
-    monkeypatch.setattr("meshparam.spherical_conformal_map", _no_map)
+    monkeypatch.setattr("meshparam.spherical_conformal_map_result", _no_map)
     assert main(["sphere", str(surface), target, "-q"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("meshparam: error: OUT") and repr(target) in err and len(err.strip().splitlines()) == 1
@@ -50,7 +50,7 @@ def test_a_read_only_folder_is_refused(tmp_path, monkeypatch, capsys, surface):
         return real_open(path, flags, *args)
 
     monkeypatch.setattr(os, "open", read_only)
-    monkeypatch.setattr("meshparam.spherical_conformal_map", _no_map)
+    monkeypatch.setattr("meshparam.spherical_conformal_map_result", _no_map)
     assert main(["sphere", str(surface), str(folder / "o.ply"), "-q", "--report", str(tmp_path / "r.json")]) == 2
     assert "Read-only file system" in capsys.readouterr().err
     assert writable_folder_error(tmp_path) is None  # beside it, writing works
