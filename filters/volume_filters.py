@@ -107,7 +107,9 @@ def generate_ball_volume_preserving_parametrization(
     """Map the solid attached to the current mesh onto the unit ball, preserving volume (VSEM, Alg. 4.4).
 
     The ball map (the solid's tet rows, mapped) goes to the side store; its boundary on the unit
-    sphere becomes a new current layer, with the rows of the solid's boundary layer. Calls
+    sphere becomes a new current layer, with the rows of the solid's boundary layer, its vertex quality
+    the log2 local volume ratio (6.2) of each vertex's tets and its face quality the log2 stretch factor
+    (4.16) of each face's tet (:func:`meshparam.fields.ball_boundary_quality`). Calls
     :func:`meshparam.maps.ball.ball_volume_preserving_map`.
 
     Parameters
@@ -149,6 +151,7 @@ def generate_ball_volume_preserving_parametrization(
     NumericalError
         A solve was singular or non-finite.
     """
+    from meshparam.fields import ball_boundary_quality
     from meshparam.maps.ball import ball_volume_preserving_map_result
 
     rec = ctx.record()
@@ -164,7 +167,11 @@ def generate_ball_volume_preserving_parametrization(
     source = ctx.mesh_id
     ball = new_record("ball_map", V=res.U, T=rec.T, boundary_vertices=rec.boundary_vertices, source_id=source,
                       info={"method": res.method})
-    mid = ctx.add_layer(res.U[rec.boundary_vertices], F, f"{ctx.label} (ball, {method})", ball)
+    # the boundary layer's quality: log2 of the local volume ratio (6.2) per vertex and of the stretch
+    # factor (4.16) of each face's tet, as the .vtu outputs carry them per point and per tet
+    vertex_q, face_q = ball_boundary_quality(rec.V, rec.T, res.U, rec.boundary_vertices, F)
+    mid = ctx.add_layer(res.U[rec.boundary_vertices], F, f"{ctx.label} (ball, {method})", ball,
+                        vertex_quality=vertex_q, face_quality=face_q)
     return {"mesh_id": mid, "source_mesh_id": source, **res.report()}
 
 

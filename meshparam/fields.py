@@ -80,3 +80,28 @@ def ball_fields(V, T, U):
     cell = {"sigma": sigma, "log2_sigma": _log2(sigma),
             "inverted": inverted_tet_mask(U, T, V=V).astype(np.int8)}
     return point, cell
+
+
+def ball_boundary_quality(V, T, U, boundary_vertices, faces):
+    """``(vertex_quality, face_quality)`` for the boundary layer of the ball map ``V -> U``.
+
+    ``faces`` index ``boundary_vertices`` (the layer's rows). Vertex quality: ``log2`` of the local volume
+    ratio (6.2) of the vertex's tets (:func:`ball_fields`); face quality: ``log2`` of the stretch factor
+    (4.16) of the tet the face bounds. 0 where volume is preserved, as the sphere maps' quality.
+    """
+    point, cell = ball_fields(V, T, U)
+    T = np.asarray(T, dtype=np.int64)
+    bv = np.asarray(boundary_vertices, dtype=np.int64)
+    n = int(T.max()) + 1
+    # each tet's four faces as sorted vertex triples, keyed as one integer
+    local = np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]])
+    tri = np.sort(T[:, local].reshape(-1, 3), axis=1)
+    key = (tri[:, 0] * n + tri[:, 1]) * n + tri[:, 2]
+    want = np.sort(bv[np.asarray(faces, dtype=np.int64)], axis=1)
+    wkey = (want[:, 0] * n + want[:, 1]) * n + want[:, 2]
+    order = np.argsort(key)
+    pos = np.clip(np.searchsorted(key[order], wkey), 0, len(key) - 1)
+    found = key[order][pos] == wkey
+    owner = order[pos] // 4
+    face_q = np.where(found, cell["log2_sigma"][owner], np.nan)
+    return _log2(point["volume_ratio"][bv]), face_q

@@ -394,6 +394,21 @@ def test_tet_file_loaded_and_mapped_to_the_ball():
     np.testing.assert_allclose(np.linalg.norm(B, axis=1), 1.0, atol=1e-9)
     per_tet = filters.apply(ms, "compute_scalar_by_parametrization_distortion_per_tet")
     assert per_tet["stretch_factor"].shape == (len(T),) and not per_tet["inverted"].any()
+    # the layer's quality: log2 sigma of each face's own tet, log2 local volume ratio per vertex
+    from meshparam.fields import ball_fields
+    from meshparam.tetvalidation import boundary_faces
+
+    mesh = ms.current_mesh()
+    face_q, vertex_q = mesh.face_scalar_array(), mesh.vertex_scalar_array()
+    bverts = store.layer_record(ms).boundary_vertices
+    owner = {tuple(sorted(f)): k // 4 for k, f in enumerate(T[:, [[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]]]
+                                                          .reshape(-1, 3).tolist())}
+    own = np.array([owner[tuple(sorted(bverts[f]))] for f in Fb.tolist()])
+    np.testing.assert_allclose(face_q, np.log2(per_tet["stretch_factor"][own]), rtol=1e-12)
+    point, _ = ball_fields(V, T, U)
+    np.testing.assert_allclose(vertex_q, np.log2(point["volume_ratio"][bverts]), rtol=1e-12, atol=1e-15)
+    assert np.abs(face_q).max() > 0  # not a placeholder
+    assert len(boundary_faces(T)) == len(Fb)
     assert per_tet["metrics"]["inverted_tets"] == 0
     per_face = filters.apply(ms, "compute_scalar_by_parametrization_distortion_per_face")
     assert per_face["metrics"]["folded_faces"] == 0
