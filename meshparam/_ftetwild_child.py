@@ -25,7 +25,7 @@ def main(folder: str) -> int:
         edge_length = float(data["edge_length"][0]) if data["edge_length"].size else None
     pytetwild = import_pytetwild()
     Vt, Tt = pytetwild.tetrahedralize(V, F.astype(np.int32), edge_length_fac=fraction, edge_length_abs=edge_length,
-                                      epsilon=epsilon, vtk_ordering=True, quiet=True)
+                                      epsilon=epsilon, vtk_ordering=True, quiet=False)  # its log (stdout) ticks the parent's bar
     np.savez(folder / "output.partial.npz", V=np.asarray(Vt, dtype=np.float64), T=np.asarray(Tt, dtype=np.int64))
     (folder / "output.partial.npz").replace(folder / "output.npz")
     return 0

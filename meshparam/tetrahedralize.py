@@ -260,13 +260,8 @@ def _run_ftetwild(V, F, fraction, edge_length, epsilon, name, target):
                  edge_length=np.array([] if edge_length is None else [edge_length], dtype=np.float64))
         limit = _timeout()
         try:
-            from .progress import stage
-
-            with stage("fTetWild (a child process)"):
-                proc = subprocess.run([sys.executable, "-m", _CHILD_MODULE, folder], cwd=folder, env=env,
-                                      stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                      timeout=limit)
-        except subprocess.TimeoutExpired:  # run() has killed the child
+            proc = _run_child([sys.executable, "-m", _CHILD_MODULE, folder], folder, env, limit)
+        except subprocess.TimeoutExpired:  # the child has been killed
             raise MeshValidationError(
                 f"{name} (tetrahedralizing)", "tetrahedralization_failed",
                 f"fTetWild did not finish within {limit:g} s at edge length {target:.4g}, envelope {epsilon:g} "
@@ -288,6 +283,54 @@ def _run_ftetwild(V, F, fraction, edge_length, epsilon, name, target):
         f"{name} (tetrahedralizing)", "tetrahedralization_failed",
         f"fTetWild {how} at edge length {target:.4g}, envelope {epsilon:g}; spikes or self-intersections can do "
         "this: repair the surface or try another edge length or envelope")
+
+
+#: fTetWild's most optimisation passes (its ``max_its``): the progress bar's total; it stops sooner once
+#: its energy is low enough.
+FTETWILD_MAX_PASSES = 80
+
+
+def _run_child(command, folder, env, limit):
+    """Run the fTetWild child, its stdout read as it comes: one tick of the progress stage for each of
+    fTetWild's optimisation passes (its ``pass k`` lines). Returns a ``CompletedProcess`` whose ``stderr``
+    holds the child's; raises ``subprocess.TimeoutExpired`` (the child killed) after ``limit`` seconds."""
+    import selectors
+    import subprocess
+
+    from .progress import advance, stage
+
+    with open(os.path.join(folder, "stderr.txt"), "w+b") as err, \
+            stage("fTetWild (a child process)", total=FTETWILD_MAX_PASSES, unit="pass"):
+        proc = subprocess.Popen(command, cwd=folder, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                stderr=err)
+        deadline = time.monotonic() + limit
+        pending = b""
+        with selectors.DefaultSelector() as sel:
+            sel.register(proc.stdout, selectors.EVENT_READ)
+            while True:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    proc.kill()
+                    proc.wait()
+                    raise subprocess.TimeoutExpired(command, limit)
+                if not sel.select(timeout=min(left, 1.0)):
+                    continue
+                chunk = os.read(proc.stdout.fileno(), 65536)
+                if not chunk:  # the child closed its stdout: it has ended (or is ending)
+                    break
+                *lines, pending = (pending + chunk).split(b"\n")
+                for line in lines:
+                    if b"/ pass " in line:
+                        advance()
+        proc.stdout.close()
+        try:
+            proc.wait(timeout=max(deadline - time.monotonic(), 0.1))
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+            raise
+        err.seek(0)
+        return subprocess.CompletedProcess(command, proc.returncode, b"", err.read())
 
 
 def _timeout() -> float:

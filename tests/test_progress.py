@@ -73,3 +73,22 @@ def test_cli_quiet_shows_no_stage(tmp_path, capsys):
     assert "SEM iterations" not in capsys.readouterr().err
     assert main(["sphere", str(tmp_path / "e.obj"), str(tmp_path / "s2.obj"), "--method", "equiareal"]) == 0
     assert "SEM iterations (Alg. 4.3)" in capsys.readouterr().err
+
+
+def test_ftetwild_ticks_once_per_optimisation_pass():
+    import pytest
+
+    from meshparam.tetrahedralize import FTETWILD_MAX_PASSES, import_pytetwild, tetrahedralize
+    from meshparam.errors import BackendUnavailableError
+
+    try:
+        import_pytetwild()
+    except BackendUnavailableError:
+        pytest.skip("pytetwild not installed")
+    V, F = icosphere(3)
+    out = io.StringIO()
+    with reporting(out, bars=False):
+        Vt, T = tetrahedralize(V, F, edge_length_fraction=0.2, epsilon=0.005)
+    line = next(l for l in out.getvalue().splitlines() if "fTetWild" in l)
+    passes = int(line.split(": ")[1].split(" pass")[0])  # "  fTetWild (a child process): 7 passes, 1.2 s"
+    assert 1 <= passes <= FTETWILD_MAX_PASSES and len(T) > 0
