@@ -7,6 +7,7 @@ import time
 import numpy as np
 
 from ..bijectivity import folded_faces, repair_sphere_folds
+from ..progress import stage
 from ..errors import NotRepresentableError
 from ..geometry import element_columns, face_areas
 from ..laplacian import LaplacianPattern, cotangent_corner_weights, intrinsic_delaunay
@@ -178,6 +179,31 @@ def conformal_core(V, F, Vn, orientation, *, max_iterations, tolerance, radius, 
     return U, pattern, dsolver, flipped
 
 
+def _fold_free_fallback(V, F, Vn, orientation, U, left, repaired, *, solver, name):
+    """Where the harmonic map keeps ``left`` folded faces after the repair: the Tutte map (uniform weights,
+    Alg. 4.1's solve, bijective in exact arithmetic), Möbius-balanced, refined by the fold-free descent of
+    the conformal distortion (:mod:`meshparam.maps.angle_lbfgs`). Returns ``(U, report)``; raises as
+    :func:`meshparam.maps.common.raise_folds_left` where the Tutte map folds too."""
+    from ..metrics import angle_distortion
+    from .angle_lbfgs import refine_conformal_lbfgs
+
+    T, *_ = conformal_core(V, F, Vn, orientation, max_iterations=0, tolerance=1e-6, radius=1.5, mobius=True,
+                           solver=solver, history=[], timings={}, weights="uniform")
+    T, more = repair_sphere_folds(Vn, F, T, orientation=orientation)
+    still = folded_faces(T, F, orientation=orientation).size
+    if still:
+        raise_folds_left(Vn, F, U, left, repaired, "conformal map (and its Tutte start)", name)
+    with stage("fold-free descent of the conformal distortion"):
+        T, info = refine_conformal_lbfgs(Vn, F, T, orientation=orientation)
+    angle = float(angle_distortion(Vn, F, T).mean())
+    log.warning("%s: the harmonic map folds %d faces that the repair cannot unfold (a spike, a needle or a "
+                "self-intersection in the embedding?); mapped instead from the Tutte map by a fold-free descent of "
+                "the conformal distortion (%d iterations): mean angle distortion %.2f deg", name, left,
+                info["iterations"], angle)
+    return T, {"method": "tutte_conformal_descent", "harmonic_folds_left": int(left), **info,
+               "angle_distortion_mean_deg": angle}
+
+
 def _spherical_conformal_map(V, F, *, max_iterations: int = 50, tolerance: float = 1e-3, radius: float = 1.5,
                             mobius: bool | str = "angle", laplacian: str = "intrinsic_delaunay", repair: bool = True,
                             solver: SolverName = "auto",
@@ -247,7 +273,10 @@ def _spherical_conformal_map(V, F, *, max_iterations: int = 50, tolerance: float
     Möbius-balanced, then the iteration (4.4) alternates the inversion ``z -> 1/conj(z)`` with
     Dirichlet solves of the Laplacian (4.2), whose symbolic factorization is computed once; the
     iterate of least conformal energy is kept. The inversion is a reflection of the sphere,
-    so the orientation is fixed once at the end, relative to the input's.
+    so the orientation is fixed once at the end, relative to the input's. Where the map keeps folds
+    that App. B.2's repair cannot unfold while it is representable (a vertex dragged far out, a needle),
+    the map is the Tutte map refined by the fold-free descent of the conformal distortion
+    (:mod:`meshparam.maps.angle_lbfgs`) instead, with a warning and ``info["fallback"]`` in the result.
 
     Examples
     --------
@@ -275,13 +304,16 @@ def _spherical_conformal_map(V, F, *, max_iterations: int = 50, tolerance: float
                                             history=history, timings=timings, backend=be, weights=laplacian)
     timings["factorization"] = dsolver.factor_seconds
     repaired = 0
+    fallback = None
     if repair and folded_faces(U, F, orientation=orientation).size:
         t = time.perf_counter()
         U, repaired = repair_sphere_folds(Vn, F, U, orientation=orientation)
         timings["repair"] = time.perf_counter() - t
         left = folded_faces(U, F, orientation=orientation).size
         if left:
-            raise_folds_left(Vn, F, U, left, repaired, "conformal map", name)
+            t = time.perf_counter()
+            U, fallback = _fold_free_fallback(V, F, Vn, orientation, U, left, repaired, solver=solver, name=name)
+            timings["fallback"] = time.perf_counter() - t
     check_sphere_image(U, F, f"{name}: conformal map")
     timings["total"] = time.perf_counter() - t0
     if not return_result:
@@ -292,7 +324,8 @@ def _spherical_conformal_map(V, F, *, max_iterations: int = 50, tolerance: float
                     timings=timings, repaired_faces=repaired, orientation_flipped=flipped,
                     info={"backend": be.describe(), "factorizations": dsolver.factorizations,
                           "laplacian": laplacian, "mobius": mobius,
-                          "best_angles": {"laplacian": laplacian, "mobius": mobius} == BEST_ANGLES})
+                          "best_angles": {"laplacian": laplacian, "mobius": mobius} == BEST_ANGLES,
+                          **({"fallback": fallback} if fallback else {})})
     res.metrics = sphere_distortion(V, F, U)
     return res
 
