@@ -10,6 +10,7 @@ from meshparam.volume_resample import MAX_GRID
 from .errors import FilterParameterError
 from .preconditions import BALL_PARAMETRIZATION, SPHERE_PARAMETRIZATION, sphere_map_layer_problem
 from .spec import Range, register
+from .volume_filters import ball_map_arrays
 
 __all__ = ["compute_volume_grid_by_ball_parametrization", "generate_correspondence_by_spherical_parametrization"]
 
@@ -127,23 +128,8 @@ def compute_volume_grid_by_ball_parametrization(
         The current mesh is not a ball map made by ``generate_ball_volume_preserving_parametrization``,
         or its source solid was removed or changed.
     """
-    import numpy as np
+    from meshparam.volume_resample import solid_on_ball_grid
 
-    from meshparam.backends import get_backend
-    from meshparam.volume_resample import field_on_grid, grid_to_solid
-
-    rec = ctx.record()
-    U, T = rec.V, rec.T
-    V = ctx.record(rec.source_id).V
-    if field == "position":
-        values, share = field_on_grid(V, T, U, V, grid, kind="vertex")
-        back = grid_to_solid(values, U)
-        diagonal = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
-        error = float(np.sqrt(((back - V) ** 2).sum(axis=1).mean()) / diagonal)
-    else:
-        sigma = get_backend("numpy").tet_stretch_factors(V, T, U)
-        values, share = field_on_grid(V, T, U, sigma, grid, kind="tet")
-        back = grid_to_solid(values, U[T].mean(axis=1))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            error = float(np.sqrt(np.mean(np.log(back / sigma) ** 2)))
+    rec, V, T, U = ball_map_arrays(ctx)
+    values, share, error = solid_on_ball_grid(V, T, U, grid, field=field)
     return {"grid": values, "inside": share, "round_trip_error": error, "source_mesh_id": rec.source_id}

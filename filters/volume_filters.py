@@ -175,6 +175,12 @@ def generate_ball_volume_preserving_parametrization(
     return {"mesh_id": mid, "source_mesh_id": source, **res.report()}
 
 
+def ball_map_arrays(ctx):
+    """``(record, V, T, U)`` of the current ball map: its source solid's vertices, the tets, the map."""
+    rec = ctx.record()
+    return rec, ctx.record(rec.source_id).V, rec.T, rec.V
+
+
 # --------------------------------------------------------------------------------------------------
 @register(preconditions=(BALL_PARAMETRIZATION,))
 def compute_scalar_by_parametrization_distortion_per_tet(
@@ -208,9 +214,7 @@ def compute_scalar_by_parametrization_distortion_per_tet(
     from meshparam.tetbijectivity import inverted_tet_mask, tet_volume_metrics
     from meshparam.tetlaplacian import tet_volumes
 
-    rec = ctx.record()
-    U, T = rec.V, rec.T
-    V = ctx.record(rec.source_id).V
+    rec, V, T, U = ball_map_arrays(ctx)
     return {"source_mesh_id": rec.source_id,
             "stretch_factor": get_backend("numpy").tet_stretch_factors(V, T, U),
             "inverted": inverted_tet_mask(U, T, V=V, rtol=inverted_rtol),

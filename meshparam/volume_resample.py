@@ -13,7 +13,7 @@ import numpy as np
 
 from .errors import MeshParamError
 
-__all__ = ["BallLocator", "ball_grid_points", "field_on_grid", "grid_to_solid", "MAX_GRID"]
+__all__ = ["BallLocator", "ball_grid_points", "field_on_grid", "grid_to_solid", "MAX_GRID", "solid_on_ball_grid"]
 
 #: Largest grid side (512^3 = 134M samples).
 MAX_GRID = 512
@@ -152,3 +152,40 @@ def grid_to_solid(grid, U):
     interp = RegularGridInterpolator((axis, axis, axis), filled, bounds_error=False, fill_value=None)
     out = interp(np.clip(np.asarray(U, dtype=np.float64), axis[0], axis[-1]))
     return out.reshape((len(U),) + grid.shape[3:])
+
+
+def solid_on_ball_grid(V, T, U, n: int, *, field: str = "position"):
+    """The solid's coordinates (``field="position"``) or its tets' stretch factors (4.16)
+    (``"stretch_factor"``) on the ``n^3`` grid of the ball through the inverse ball map, and the round trip.
+
+    Returns
+    -------
+    grid : (n, n, n, 3) or (n, n, n) float array
+        NaN where no image tet holds the cell centre (outside the ball, in the shell between the sphere and
+        the inscribed boundary).
+    inside : float
+        The share of the cells inside the ball that an image tet holds.
+    round_trip_error : float
+        ``position``: the RMS distance between the solid's vertices and the grid read back at their ball
+        positions, over the solid's bounding-box diagonal; ``stretch_factor``: the RMS log ratio of the
+        stretch factors read back at the image tets' centroids to the tets' own.
+    """
+    V = np.asarray(V, dtype=np.float64)
+    U = np.asarray(U, dtype=np.float64)
+    T = np.asarray(T, dtype=np.int64)
+    if field == "position":
+        grid, inside = field_on_grid(V, T, U, V, n, kind="vertex")
+        back = grid_to_solid(grid, U)
+        diagonal = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+        error = float(np.sqrt(((back - V) ** 2).sum(axis=1).mean()) / diagonal)
+    elif field == "stretch_factor":
+        from .backends import get_backend
+
+        sigma = get_backend("numpy").tet_stretch_factors(V, T, U)
+        grid, inside = field_on_grid(V, T, U, sigma, n, kind="tet")
+        back = grid_to_solid(grid, U[T].mean(axis=1))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            error = float(np.sqrt(np.mean(np.log(back / sigma) ** 2)))
+    else:
+        raise MeshParamError(f"field must be 'position' or 'stretch_factor', got {field!r}")
+    return grid, inside, error

@@ -126,3 +126,20 @@ def test_cli_reads_a_nifti_image_as_its_npz_twin(solid, tmp_path):
     for name, code in (("sing.npz", 2), ("bad.nii", 3)):
         assert main(["resample-volume", str(tmp_path / "s.mesh"), str(tmp_path / "b.vtu"), str(tmp_path / name),
                      str(tmp_path / "x.npz"), "-q"]) == code, name
+
+
+def test_the_solids_coordinates_on_the_grid_are_its_affine_image(solid):
+    from meshparam.errors import MeshParamError
+    from meshparam.volume_resample import solid_on_ball_grid
+
+    V, T, U = solid  # the solid is the ball scaled by AXES: its coordinates on the grid are the cells' own
+    grid, inside, error = solid_on_ball_grid(V, T, U, 10)
+    P = ball_grid_points(10).reshape(10, 10, 10, 3)
+    held = ~np.isnan(grid[..., 0])
+    np.testing.assert_allclose(grid[held], P[held] * AXES, atol=1e-12)
+    assert inside > 0.9 and error < 0.05  # the read-back near the sphere is filled from inside (grid_to_solid)
+    sigma, _, sigma_error = solid_on_ball_grid(V, T, U, 10, field="stretch_factor")
+    np.testing.assert_allclose(sigma[~np.isnan(sigma)], 1.0, rtol=1e-9)  # a scaling keeps volume shares
+    assert sigma_error < 1e-9
+    with pytest.raises(MeshParamError, match="field must be"):
+        solid_on_ball_grid(V, T, U, 10, field="colour")
