@@ -77,6 +77,16 @@ def test_more_mutants_keep_the_contract(name, tmp_path):
     _campaign(name, FUZZ_COUNTS[name], tmp_path)
 
 
+#: The same mutants through the equiareal map (SEM has fall-backs of its own: its starts, its descent).
+EQUIAREAL_COUNTS = {"knight_1k.off": 600, "bumpy_sphere_2k.off": 500}
+
+
+@pytest.mark.fuzz
+@pytest.mark.parametrize("name", list(EQUIAREAL_COUNTS))
+def test_more_mutants_through_the_equiareal_map_keep_the_contract(name, tmp_path):
+    _campaign(name, EQUIAREAL_COUNTS[name], tmp_path, options=("--method", "equiareal"))
+
+
 def test_mutants_are_reproducible_from_their_recipe_seed():
     from fuzzing import Source, mutate
 
