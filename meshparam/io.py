@@ -384,7 +384,7 @@ def _read_obj_fast(data: bytes, name: str):
     keyword = (head + 1 >= nxt) | np.isin(c1, (9, 10, 11, 12, 13, 32))
     vlines = np.flatnonzero(keyword & (c0 == ord("v")))
     flines = np.flatnonzero(keyword & (c0 == ord("f")))
-    got = textscan.numbers(buf, head[vlines] + 1, nxt[vlines], np.float64, comment=True)
+    got = textscan.numbers(buf, head[vlines] + 1, nxt[vlines], np.float64, comment=True, per_span=3)
     if got is None:
         return None
     counts, values = got
@@ -397,7 +397,7 @@ def _read_obj_fast(data: bytes, name: str):
         V = values.reshape(-1, 3)
     else:  # 'v x y z w' or 'v x y z r g b': the position is the first three
         V = values[(np.cumsum(counts) - counts)[:, None] + np.arange(3)]
-    got = textscan.numbers(buf, head[flines] + 1, nxt[flines], np.int64, comment=True, slash=True)
+    got = textscan.numbers(buf, head[flines] + 1, nxt[flines], np.int64, comment=True, slash=True, per_span=3)
     if got is None:
         return None
     sizes, F = got

@@ -15,6 +15,7 @@ import numpy as np
 __all__ = ["keyword_at", "line_starts", "numbers"]
 
 BLOCK_BYTES = 1 << 18  # bytes parsed at once: the temporaries take ~20x a block (5 MB)
+LINE_BLOCK_BYTES = 1 << 23  # bytes searched for line ends at once
 
 _WS = np.zeros(256, dtype=bool)
 _WS[[9, 10, 11, 12, 13, 32]] = True  # what C's isspace (and so np.fromstring) skips
@@ -27,7 +28,9 @@ _INT_LIMIT = 1 << 62  # np.fromstring clamps int64 overflow: larger values take 
 
 def line_starts(buf: np.ndarray) -> np.ndarray:
     """Offset of every line's first byte, then ``len(buf)``: line ``i`` is ``buf[s[i]:s[i+1]]``."""
-    nl = np.flatnonzero(buf == 10)
+    # in blocks: a whole-file boolean mask would take as much memory as the file
+    nl = np.concatenate([np.flatnonzero(buf[i:i + LINE_BLOCK_BYTES] == 10) + i
+                         for i in range(0, len(buf), LINE_BLOCK_BYTES)] or [np.zeros(0, dtype=np.int64)])
     out = np.empty(len(nl) + 2, dtype=np.int64)
     out[0] = 0
     out[1:-1] = nl + 1
@@ -38,7 +41,7 @@ def line_starts(buf: np.ndarray) -> np.ndarray:
 
 
 def numbers(buf: np.ndarray, begin: np.ndarray, end: np.ndarray, dtype, *, comment: bool = False,
-            slash: bool = False):
+            slash: bool = False, per_span: int | None = None):
     """Whitespace-separated numbers in the byte spans ``buf[begin[k]:end[k]]``.
 
     Parameters
@@ -52,6 +55,9 @@ def numbers(buf: np.ndarray, begin: np.ndarray, end: np.ndarray, dtype, *, comme
         A ``#`` and the rest of its span are not data.
     slash : bool
         A ``/`` and the rest of its token are not data (OBJ's ``v/vt/vn`` corners keep ``v``).
+    per_span : int, optional
+        The numbers a span usually holds (3 for a triangle): ``values`` is then filled in place, without
+        the copy that joins the blocks' numbers (any other count is still read, through that copy).
 
     Returns
     -------
@@ -63,6 +69,8 @@ def numbers(buf: np.ndarray, begin: np.ndarray, end: np.ndarray, dtype, *, comme
     allowed = _INT_NUMERIC if dtype.kind == "i" else _NUMERIC
     counts = np.zeros(len(begin), dtype=np.int64)
     parts = []
+    filled = np.empty(len(begin) * per_span, dtype=dtype) if per_span else None
+    used = 0
     a = 0
     while a < len(begin):
         b = int(np.searchsorted(begin, begin[a] + BLOCK_BYTES, side="left"))
@@ -71,9 +79,18 @@ def numbers(buf: np.ndarray, begin: np.ndarray, end: np.ndarray, dtype, *, comme
         if got is None:
             return None
         counts[a:b], vals = got
-        parts.append(vals)
+        if filled is not None and used + len(vals) <= len(filled):
+            filled[used:used + len(vals)] = vals
+            used += len(vals)
+        else:
+            if filled is not None:  # more numbers than expected: join the blocks after all
+                parts, filled = [filled[:used]], None
+            parts.append(vals)
         a = b
-    values = np.concatenate(parts) if parts else np.zeros(0, dtype=dtype)
+    if filled is not None:
+        values = filled if used == len(filled) else filled[:used].copy()
+    else:
+        values = np.concatenate(parts) if parts else np.zeros(0, dtype=dtype)
     if dtype.kind == "i" and values.size and np.abs(values).max() >= _INT_LIMIT:
         return None
     return counts, values

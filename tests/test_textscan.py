@@ -139,6 +139,24 @@ def test_numbers_blocks_give_the_same_values(monkeypatch):
     np.testing.assert_array_equal(got.reshape(-1, 3), values)
 
 
+@pytest.mark.parametrize("extra", ["", "v 1 2 3 4\n", "v 1 2\n"])
+def test_numbers_filled_in_place_match_the_joined_blocks(monkeypatch, extra):
+    rng = np.random.default_rng(1)
+    values = rng.normal(size=(2000, 3))
+    rows = ["v %.17g %.17g %.17g\n" % tuple(r) for r in values]
+    rows.insert(1000, extra)  # a row of 4 numbers overflows the in-place array, one of 2 leaves it short
+    buf = np.frombuffer("".join(r for r in rows if r).encode(), dtype=np.uint8)
+    starts = textscan.line_starts(buf)
+    monkeypatch.setattr(textscan, "BLOCK_BYTES", 1009)
+    monkeypatch.setattr(textscan, "LINE_BLOCK_BYTES", 4099)  # line ends found across many blocks
+    assert starts.tolist() == textscan.line_starts(buf).tolist()
+    plain = textscan.numbers(buf, starts[:-1] + 1, starts[1:], np.float64)
+    filled = textscan.numbers(buf, starts[:-1] + 1, starts[1:], np.float64, per_span=3)
+    np.testing.assert_array_equal(plain[0], filled[0])
+    np.testing.assert_array_equal(plain[1], filled[1])
+    assert len(filled[1]) == 3 * len(values) + len(extra.split()) - (1 if extra else 0)
+
+
 def test_line_starts_and_keywords():
     buf = np.frombuffer(b"a\n\nvertex 1\n  VERTEX 2\nx vertex 3\nvertexx\nvertex", dtype=np.uint8)
     starts = textscan.line_starts(buf)
