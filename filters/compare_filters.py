@@ -10,6 +10,7 @@ from meshparam.volume_resample import MAX_GRID
 from .errors import FilterParameterError
 from .preconditions import BALL_PARAMETRIZATION, SPHERE_PARAMETRIZATION, sphere_map_layer_problem
 from .spec import Range, register
+from .store import layer_ids
 from .volume_filters import ball_map_arrays
 
 __all__ = ["compute_volume_grid_by_ball_parametrization", "generate_correspondence_by_spherical_parametrization"]
@@ -17,12 +18,7 @@ __all__ = ["compute_volume_grid_by_ball_parametrization", "generate_corresponden
 
 def _sphere_maps(ctx) -> list[int]:
     """Ids of the layers that are valid sphere maps (or ball-map boundaries), in id order."""
-    ids, i = [], 0
-    while len(ids) < ctx.ms.mesh_number() and i < 10 * ctx.ms.mesh_number() + 1000:
-        if ctx.ms.mesh_id_exists(i) and sphere_map_layer_problem(ctx, i) is None:
-            ids.append(i)
-        i += 1
-    return ids
+    return [i for i in layer_ids(ctx.ms) if sphere_map_layer_problem(ctx, i) is None]
 
 
 def _target_map(ctx, target_mesh: int) -> int:

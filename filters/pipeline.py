@@ -55,7 +55,7 @@ from meshparam.errors import MeshParamError
 from .errors import FilterParameterError, NativeFilterError, PipelineError, UnknownFilterError
 from .registry import apply, get_filter
 from .spec import json_value
-from .store import TET_EXTENSIONS, load_mesh, save_current_mesh, tet_mesh
+from .store import TET_EXTENSIONS, layer_ids, load_mesh, save_current_mesh, tet_mesh
 
 __all__ = ["inside", "load_pipeline", "run_pipeline", "shipped_pipelines"]
 
@@ -338,21 +338,11 @@ def _mesh_summary(ms) -> dict:
             "faces": mesh.face_number(), "tets": None if tets is None else len(tets[1])}
 
 
-def _layer_ids(ms) -> list[int]:
-    """Ids of the MeshSet's layers (pymeshlab numbers them 0, 1, ... and never reuses an id)."""
-    ids, i = [], 0
-    while len(ids) < ms.mesh_number() and i < 10 * ms.mesh_number() + 1000:
-        if ms.mesh_id_exists(i):
-            ids.append(i)
-        i += 1
-    return ids
-
-
 def _save_new_layers(ms, outdir: Path, pattern: str, before: list[int]) -> list[dict]:
     """Write every layer not in ``before`` as ``pattern`` (``{index}`` from 0), tets beside; keep the current one."""
     current = ms.current_mesh_id()
     written = []
-    for index, layer in enumerate(i for i in _layer_ids(ms) if i not in set(before)):
+    for index, layer in enumerate(i for i in layer_ids(ms) if i not in set(before)):
         ms.set_current_mesh(layer)
         written.append(_save(ms, outdir, pattern.replace("{index}", str(index)), None, tets_beside=True))
     ms.set_current_mesh(current)
@@ -449,7 +439,7 @@ def run_pipeline(pipeline, input_path, outdir, *, progress=None, overrides: dict
         report = {"step": i, "filter": step["filter"], "native": step["native"],
                   "params": {k: json_value(v) for k, v in step["params"].items()}}
         t = time.perf_counter()
-        layers_before = _layer_ids(ms) if step["save"] and step["save"].get("new_layers") else None
+        layers_before = layer_ids(ms) if step["save"] and step["save"].get("new_layers") else None
         try:
             if step["native"]:
                 try:

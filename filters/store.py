@@ -33,7 +33,7 @@ import pymeshlab
 
 from meshparam.errors import MeshParamError
 
-__all__ = ["FilterContext", "LayerRecord", "TET_EXTENSIONS", "layer_record", "load_mesh", "mesh_arrays",
+__all__ = ["FilterContext", "LayerRecord", "TET_EXTENSIONS", "layer_ids", "layer_record", "load_mesh", "mesh_arrays",
            "save_current_mesh", "tet_mesh"]
 
 #: Extensions read and written as tet meshes (:mod:`meshparam.tetio`).
@@ -69,6 +69,16 @@ class LayerRecord:
     boundary_vertices: np.ndarray | None = field(default=None, repr=False)
     source_id: int | None = None
     info: dict = field(default_factory=dict)
+
+
+def layer_ids(ms) -> list[int]:
+    """Ids of the MeshSet's layers (pymeshlab numbers them 0, 1, ... and never reuses an id)."""
+    ids, i = [], 0
+    while len(ids) < ms.mesh_number() and i < 10 * ms.mesh_number() + 1000:
+        if ms.mesh_id_exists(i):
+            ids.append(i)
+        i += 1
+    return ids
 
 
 def mesh_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:

@@ -13,6 +13,7 @@ from .geometry import face_areas
 from .metrics import angle_distortion
 from .tetbijectivity import inverted_tet_mask
 from .tetlaplacian import tet_volumes
+from .tetvalidation import face_owner_tets
 
 __all__ = ["sphere_fields", "ball_fields", "SPHERE_FACE_FIELDS", "BALL_POINT_FIELDS",
            "BALL_CELL_FIELDS"]
@@ -90,18 +91,7 @@ def ball_boundary_quality(V, T, U, boundary_vertices, faces):
     (4.16) of the tet the face bounds. 0 where volume is preserved, as the sphere maps' quality.
     """
     point, cell = ball_fields(V, T, U)
-    T = np.asarray(T, dtype=np.int64)
     bv = np.asarray(boundary_vertices, dtype=np.int64)
-    n = int(T.max()) + 1
-    # each tet's four faces as sorted vertex triples, keyed as one integer
-    local = np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]])
-    tri = np.sort(T[:, local].reshape(-1, 3), axis=1)
-    key = (tri[:, 0] * n + tri[:, 1]) * n + tri[:, 2]
-    want = np.sort(bv[np.asarray(faces, dtype=np.int64)], axis=1)
-    wkey = (want[:, 0] * n + want[:, 1]) * n + want[:, 2]
-    order = np.argsort(key)
-    pos = np.clip(np.searchsorted(key[order], wkey), 0, len(key) - 1)
-    found = key[order][pos] == wkey
-    owner = order[pos] // 4
-    face_q = np.where(found, cell["log2_sigma"][owner], np.nan)
+    owner = face_owner_tets(T, bv[np.asarray(faces, dtype=np.int64)])
+    face_q = np.where(owner >= 0, cell["log2_sigma"][owner], np.nan)
     return _log2(point["volume_ratio"][bv]), face_q

@@ -26,6 +26,7 @@ from .validation import _component_sizes, _duplicates, _plural, _size_list, grap
 from .validation import _inspect as _inspect_surface
 
 __all__ = ["TET_DEFECTS", "TET_FACES", "TetMeshInfo", "boundary_faces", "check_tet_mesh", "face_adjacent_tets",
+           "face_owner_tets",
            "validate_tet_mesh"]
 
 TET_DEFECTS = (
@@ -338,6 +339,18 @@ def _face_links(group, order):
     gs = group[order]
     link = gs[:-1] == gs[1:]
     return order[:-1][link] // 4, order[1:][link] // 4
+
+
+def face_owner_tets(T, faces) -> np.ndarray:
+    """For each triangle of ``faces`` (any vertex order), a row of ``T`` that has it as a face, or -1."""
+    T = np.asarray(T, dtype=np.int64).reshape(-1, 4)
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    own = T[:, TET_FACES].reshape(-1, 3)
+    n = int(max(T.max(initial=-1), faces.max(initial=-1))) + 1
+    _, group, counts = _group_faces(np.concatenate([own, faces]), n)
+    owner = np.full(len(counts), -1, dtype=np.int64)
+    owner[group[:len(own)]] = np.arange(len(own)) // 4
+    return owner[group[len(own):]]
 
 
 def face_adjacent_tets(T) -> tuple[np.ndarray, np.ndarray]:

@@ -285,3 +285,15 @@ def test_defect_order_is_the_documented_one():
     doc = tv.__doc__.split("most fundamental first")[1]
     names = [w.strip("`,. \n()") for w in doc.split("``")[1::2]]
     assert tuple(names[:len(TET_DEFECTS)]) == TET_DEFECTS
+
+
+def test_face_owner_tets_find_the_tet_of_each_face_in_any_order():
+    from meshparam.tetvalidation import TET_FACES, boundary_faces, face_owner_tets
+
+    _, T = ball_grid(4)
+    Fb = boundary_faces(T)
+    owner = face_owner_tets(T, Fb[:, ::-1])  # reversed: the order does not matter
+    assert (owner >= 0).all()
+    for f, t in zip(Fb, owner):
+        assert sorted(f) in [sorted(T[t][k]) for k in TET_FACES]
+    assert face_owner_tets(T, np.array([[0, 0, 0]]))[0] == -1  # not a face of any tet

@@ -189,7 +189,7 @@ def _fold_free_fallback(V, F, Vn, orientation, U, left, repaired, *, solver, nam
 
     T, *_ = conformal_core(V, F, Vn, orientation, max_iterations=0, tolerance=1e-6, radius=1.5, mobius=True,
                            solver=solver, history=[], timings={}, weights="uniform")
-    T, more = repair_sphere_folds(Vn, F, T, orientation=orientation)
+    T, _ = repair_sphere_folds(Vn, F, T, orientation=orientation)
     still = folded_faces(T, F, orientation=orientation).size
     if still:
         raise_folds_left(Vn, F, U, left, repaired, "conformal map (and its Tutte start)", name)
