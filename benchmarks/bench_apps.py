@@ -26,18 +26,18 @@ import numpy as np
 import pymeshlab
 from meshparam.apps.hollow import hollow_shell
 from meshparam.apps.partition import equal_volume_partition
-from meshparam.cli_apps import surface_topology
+from meshparam.cli.apps import surface_topology
 from meshparam.maps.ball import ball_volume_preserving_map_result
-from meshparam.tetvalidation import validate_tet_mesh
+from meshparam.solid.validation import validate_tet_mesh
 src = sys.argv[1]
 out = {}
 t = time.perf_counter()
 if src.endswith(".mesh"):
-    from meshparam.tetio import read_tet_mesh
+    from meshparam.solid.io import read_tet_mesh
     V, T = read_tet_mesh(src)
 else:
-    from meshparam.io import read_surface
-    from meshparam.tetrahedralize import tetrahedralize
+    from meshparam.surface.io import read_surface
+    from meshparam.solid.tetrahedralize import tetrahedralize
     V, T = tetrahedralize(*read_surface(src))
 out["tetrahedralize_s"] = time.perf_counter() - t
 T = validate_tet_mesh(V, T).T

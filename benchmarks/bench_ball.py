@@ -25,7 +25,7 @@ import json, resource, sys, time
 import numpy as np
 sys.path.insert(0, sys.argv[3])
 from meshparam.maps.ball import ball_volume_preserving_map_result
-from meshparam.tetio import read_tet_mesh
+from meshparam.solid.io import read_tet_mesh
 src, method = sys.argv[1], sys.argv[2]
 if src.startswith("cube:") or src.startswith("deformed:"):
     import tetmeshes
@@ -53,9 +53,9 @@ SURFACES = ["knight_1k.off", "bumpy_sphere_2k.off", "spot.obj", "bunny_7k.off", 
 
 TETRAHEDRALIZE = r"""
 import sys, time
-from meshparam.io import read_surface
-from meshparam.tetio import write_tet_mesh
-from meshparam.tetrahedralize import tetrahedralize
+from meshparam.surface.io import read_surface
+from meshparam.solid.io import write_tet_mesh
+from meshparam.solid.tetrahedralize import tetrahedralize
 t = time.perf_counter()
 V, T = tetrahedralize(*read_surface(sys.argv[1]))
 write_tet_mesh(sys.argv[2], V, T)

@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 from meshparam import batch
-from meshparam.io import SURFACE_FORMATS
+from meshparam.surface.io import SURFACE_FORMATS
 
 MESHES = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
 

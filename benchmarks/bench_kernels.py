@@ -65,15 +65,14 @@ def main(argv=None):
 def run(args):
     sys.path.insert(0, str(ROOT / "tests"))
     import numpy as np
-
     from conftest import icosphere
     from tetmeshes import cube_grid
 
     from meshparam.backends import describe, get_backend
     from meshparam.backends.gather import prepare_pattern
     from meshparam.backends.opencl_backend import KERNEL_FILES, OpenCLBackend
-    from meshparam.laplacian import LaplacianPattern
-    from meshparam.tetlaplacian import TetLaplacianPattern
+    from meshparam.solid.laplacian import TetLaplacianPattern
+    from meshparam.surface.laplacian import LaplacianPattern
 
     np_b = get_backend("numpy")
     t = time.perf_counter()

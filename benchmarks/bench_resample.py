@@ -15,8 +15,8 @@ import tracemalloc
 from pathlib import Path
 
 from meshparam import spherical_area_preserving_map, spherical_conformal_map
-from meshparam.io import read_surface
-from meshparam.resample import icosphere, resample_surface, spharm_fit
+from meshparam.surface.io import read_surface
+from meshparam.surface.resample import icosphere, resample_surface, spharm_fit
 
 MESHES = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
 

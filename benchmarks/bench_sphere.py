@@ -28,8 +28,8 @@ CLEAN = ["knight_1k.off", "bumpy_sphere_2k.off", "spot.obj", "bunny_7k.off", "fa
 CHILD = r"""
 import json, resource, sys, time
 import meshparam as mp
-from meshparam.io import read_surface
-from meshparam.validation import validate_surface
+from meshparam.surface.io import read_surface
+from meshparam.surface.validation import validate_surface
 path, method, repeat = sys.argv[1], sys.argv[2], int(sys.argv[3])
 t = time.perf_counter(); V, F = read_surface(path); t_read = time.perf_counter() - t
 t = time.perf_counter(); validate_surface(V, F, name=path); t_val = time.perf_counter() - t

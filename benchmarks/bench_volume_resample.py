@@ -20,7 +20,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from tetmeshes import ball_grid  # noqa: E402
 
-from meshparam.volume_resample import field_on_grid, grid_to_solid  # noqa: E402
+from meshparam.solid.resample import field_on_grid, grid_to_solid  # noqa: E402
 
 
 def main(argv=None) -> int:

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 
 from meshparam import spherical_area_preserving_map
-from meshparam.io import read_surface
 from meshparam.render import paint_faces
-from meshparam.resample import icosphere, resample_surface
+from meshparam.surface.io import read_surface
+from meshparam.surface.resample import icosphere, resample_surface
 
 ROOT = Path(__file__).resolve().parents[1]
 

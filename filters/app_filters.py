@@ -15,11 +15,10 @@ from typing import Annotated, Literal
 import pymeshlab
 
 from meshparam.errors import ParameterError
+from meshparam.params import option_range
 
 from .errors import FilterParameterError, NativeFilterError
 from .preconditions import BALL_PARAMETRIZATION, TET_MESH_ATTACHED
-from meshparam.params import option_range
-
 from .spec import Length, Precondition, Range, format_value, register
 
 __all__ = ["SOLID_OR_BALL_MAP", "generate_hollow_shell", "generate_splitting_by_equal_volume"]
@@ -71,7 +70,7 @@ def _named_parameter_errors(filter_name: str, given: dict | None = None):
 
 
 def _topology(ctx, mesh_id: int) -> dict:
-    from meshparam.cli_apps import surface_topology
+    from meshparam.cli.apps import surface_topology
 
     return surface_topology(*ctx.arrays(mesh_id))
 

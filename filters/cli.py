@@ -1,6 +1,6 @@
 """Command-line glue of the filter layer: ``list``, ``describe``, ``apply`` and ``run``.
 
-``meshparam/cli.py`` wires these in with :func:`add_subcommands`; each subcommand stores its handler
+``meshparam/cli/dispatch.py`` wires these in with :func:`add_subcommands`; each subcommand stores its handler
 as ``args.filters_handler``, to be called as ``args.filters_handler(args, console)``, and the handler
 returns the exit code of the contract (DESIGN.md section 1): 0 success; 2 usage error (unknown filter
 or parameter, a value of the wrong type or out of range, a malformed pipeline, OUT that is IN); 3 input
@@ -302,7 +302,7 @@ def _apply(args, console) -> int:
     _writable(out.parent, f"OUT {str(out)!r}")
     if report_to not in (None, "-"):
         _writable(Path(report_to).parent, f"--report {report_to!r}")
-    from meshparam.io import SURFACE_FORMATS
+    from meshparam.surface.io import SURFACE_FORMATS
 
     if out.suffix.lower() not in TET_EXTENSIONS and out.suffix.lower() not in SURFACE_FORMATS:
         raise _Usage(f"OUT {str(out)!r}: unknown extension {out.suffix!r}; surfaces: {', '.join(SURFACE_FORMATS)}; "
@@ -317,7 +317,7 @@ def _apply(args, console) -> int:
         if tets is None:
             raise _Usage(f"OUT {str(out)!r} is a tet mesh, but {spec.name} left no tet mesh on the current mesh; "
                          "write a surface format instead")
-        from meshparam.tetio import write_tet_mesh
+        from meshparam.solid.io import write_tet_mesh
 
         write_tet_mesh(out, tets[0], tets[1])
     else:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from meshparam.volume_resample import MAX_GRID
+from meshparam.solid.resample import MAX_GRID
 
 from .errors import FilterParameterError
 from .preconditions import BALL_PARAMETRIZATION, SPHERE_PARAMETRIZATION, sphere_map_layer_problem
@@ -46,7 +46,7 @@ def generate_correspondence_by_spherical_parametrization(
     """The current map's source A drawn on another surface B: each vertex where the two sphere maps put it.
 
     Each vertex of A goes to the point of B that B's sphere map takes to the same place on the sphere
-    (:func:`meshparam.correspond.correspond`). The maps are aligned by the rotation that best matches the two surfaces' shapes over the sphere;
+    (:func:`meshparam.surface.correspond.correspond`). The maps are aligned by the rotation that best matches the two surfaces' shapes over the sphere;
     landmark pairs (a Möbius alignment) are for ``meshparam correspond --landmarks`` and the Python
     function. Adds a new current layer with A's faces and, for each of A's vertices, its point on B: A
     drawn on B's shape, a bijection where both maps are.
@@ -72,7 +72,7 @@ def generate_correspondence_by_spherical_parametrization(
     FilterParameterError
         ``target_mesh`` is not a valid sphere map, or -1 finds none or several.
     """
-    from meshparam.correspond import correspond
+    from meshparam.surface.correspond import correspond
 
     rec = ctx.record()
     UA, FA = ctx.arrays()
@@ -97,7 +97,7 @@ def compute_volume_grid_by_ball_parametrization(
     """The source solid of the current ball map sampled on a regular grid of the unit ball (inverse map).
 
     Each cell centre inside the ball is located in the image tets and carried back to the solid
-    (:func:`meshparam.volume_resample.field_on_grid`): ``position`` gives the solid's coordinates there (a
+    (:func:`meshparam.solid.resample.field_on_grid`): ``position`` gives the solid's coordinates there (a
     volumetric geometry image of the solid, 3 channels), ``stretch_factor`` the stretch factor (4.16) of the
     tet holding it. The grid is read back at the map's vertices (trilinear) to measure the round trip.
 
@@ -124,7 +124,7 @@ def compute_volume_grid_by_ball_parametrization(
         The current mesh is not a ball map made by ``generate_ball_volume_preserving_parametrization``,
         or its source solid was removed or changed.
     """
-    from meshparam.volume_resample import solid_on_ball_grid
+    from meshparam.solid.resample import solid_on_ball_grid
 
     rec, V, T, U = ball_map_arrays(ctx)
     values, share, error = solid_on_ball_grid(V, T, U, grid, field=field)

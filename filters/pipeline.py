@@ -360,7 +360,7 @@ def _save(ms, outdir: Path, mesh_name: str | None, tet_name: str | None, *, tets
     written = {"mesh": None, "tet_mesh": None}
     tets = tet_mesh(ms)
     if tets is not None and tet_name is not None:
-        from meshparam.tetio import write_tet_mesh
+        from meshparam.solid.io import write_tet_mesh
 
         write_tet_mesh(inside(outdir, tet_name), tets[0], tets[1])
         written["tet_mesh"] = str(outdir / tet_name)

@@ -29,7 +29,7 @@ def _has_faces(ctx, text):
 
 
 def _closed_genus0(ctx, text):
-    from meshparam.validation import validate_surface
+    from meshparam.surface.validation import validate_surface
 
     _has_faces(ctx, text)
     V, F = ctx.arrays()

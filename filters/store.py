@@ -36,7 +36,7 @@ from meshparam.errors import MeshParamError
 __all__ = ["FilterContext", "LayerRecord", "TET_EXTENSIONS", "layer_ids", "layer_record", "load_mesh", "mesh_arrays",
            "save_current_mesh", "tet_mesh"]
 
-#: Extensions read and written as tet meshes (:mod:`meshparam.tetio`).
+#: Extensions read and written as tet meshes (:mod:`meshparam.solid.io`).
 TET_EXTENSIONS = (".mesh", ".msh", ".vtu", ".vtk")
 
 _STORE: "weakref.WeakKeyDictionary[pymeshlab.MeshSet, dict[int, LayerRecord]]" = weakref.WeakKeyDictionary()
@@ -155,9 +155,9 @@ def attach_tet_mesh(ms, V, T, *, label: str, boundary_faces=None, info: dict | N
     tets go to the side store. Returns the new mesh id.
 
     ``boundary_faces`` (outward triangles in rows of ``V``) default to
-    :func:`meshparam.tetvalidation.boundary_faces` of ``T``.
+    :func:`meshparam.solid.validation.boundary_faces` of ``T``.
     """
-    from meshparam.tetvalidation import boundary_faces as tet_boundary
+    from meshparam.solid.validation import boundary_faces as tet_boundary
 
     V = np.ascontiguousarray(V, dtype=np.float64)
     T = np.ascontiguousarray(T, dtype=np.int64)
@@ -172,16 +172,16 @@ def load_mesh(ms, path) -> int:
 
     A surface (anything pymeshlab reads: OBJ, OFF, PLY, STL, ...; polygons are triangulated) is loaded
     with ``ms.load_new_mesh``, which keeps the file's vertex and face rows. A tet mesh
-    (:data:`TET_EXTENSIONS`) is read with :func:`meshparam.tetio.read_tet_mesh`, validated
-    (:func:`meshparam.tetvalidation.validate_tet_mesh`; an invalid one is rejected, exit code 3), and
+    (:data:`TET_EXTENSIONS`) is read with :func:`meshparam.solid.io.read_tet_mesh`, validated
+    (:func:`meshparam.solid.validation.validate_tet_mesh`; an invalid one is rejected, exit code 3), and
     attached: its boundary surface becomes the layer, its tets go to the side store.
     """
     from meshparam.errors import MeshReadError
 
     path = Path(path)
     if path.suffix.lower() in TET_EXTENSIONS:
-        from meshparam.tetio import read_tet_mesh
-        from meshparam.tetvalidation import validate_tet_mesh
+        from meshparam.solid.io import read_tet_mesh
+        from meshparam.solid.validation import validate_tet_mesh
 
         V, T = read_tet_mesh(path)
         info = validate_tet_mesh(V, T, name=path.name)
@@ -202,11 +202,11 @@ def _check_with_our_reader(path: Path) -> None:
 
     pymeshlab drops what it cannot read without a word (a PLY declaring 10^12 faces loads as 4 vertices
     and no faces, an OBJ index beyond int64 loads) or aborts (std::bad_alloc on a negative OFF count), so
-    the counts, the indices and the format are checked by :func:`meshparam.io.read_surface` first.
+    the counts, the indices and the format are checked by :func:`meshparam.surface.io.read_surface` first.
     Polygons and empty files are left to pymeshlab (it triangulates; the filter's preconditions judge).
     """
     from meshparam.errors import MeshValidationError
-    from meshparam.io import SURFACE_FORMATS, read_surface
+    from meshparam.surface.io import SURFACE_FORMATS, read_surface
 
     if path.suffix.lower() not in SURFACE_FORMATS:
         return
@@ -235,13 +235,13 @@ def mesh_fields(mesh) -> tuple[dict, dict]:
 
 
 def save_current_mesh(ms, path, *, tet_path=None) -> dict:
-    """Write the current mesh to ``path`` (:func:`meshparam.io.write_surface`: atomic, rows kept) and,
+    """Write the current mesh to ``path`` (:func:`meshparam.surface.io.write_surface`: atomic, rows kept) and,
     when it carries tets and ``tet_path`` is given, the tet mesh to ``tet_path``
-    (:func:`meshparam.tetio.write_tet_mesh`, atomic). A PLY keeps the mesh's vertex and face quality and
+    (:func:`meshparam.solid.io.write_tet_mesh`, atomic). A PLY keeps the mesh's vertex and face quality and
     colour (:func:`mesh_fields`); the other formats keep neither, and the result names what was dropped.
     Returns ``{"mesh": path, "tet_mesh": path or None, "fields": [...], "dropped": [...]}``.
     """
-    from meshparam.io import write_surface
+    from meshparam.surface.io import write_surface
 
     mesh = ms.current_mesh()
     V, F = mesh_arrays(mesh)
@@ -259,7 +259,7 @@ def save_current_mesh(ms, path, *, tet_path=None) -> dict:
     written = {"mesh": str(path), "tet_mesh": None, "fields": kept, "dropped": [n for n in names if n not in kept]}
     tets = tet_mesh(ms)
     if tets is not None and tet_path is not None:
-        from meshparam.tetio import write_tet_mesh
+        from meshparam.solid.io import write_tet_mesh
 
         write_tet_mesh(tet_path, tets[0], tets[1])
         written["tet_mesh"] = str(tet_path)

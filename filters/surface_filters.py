@@ -59,7 +59,7 @@ def meshing_repair_for_parametrization(ctx, *, max_hole_size: Annotated[int, Ran
     Removes duplicate faces and vertices, null faces and unreferenced vertices, repairs non-manifold
     edges and vertices, keeps the largest connected component, makes the orientation coherent and
     closes holes, in place (as native ``meshing_*`` filters do), repeated until the mesh is valid or a
-    pass changes nothing. Then :func:`meshparam.validation.check_surface` decides.
+    pass changes nothing. Then :func:`meshparam.surface.validation.check_surface` decides.
 
     Parameters
     ----------
@@ -105,7 +105,7 @@ def meshing_repair_for_parametrization(ctx, *, max_hole_size: Annotated[int, Ran
     --------
     >>> apply(ms, "meshing_repair_for_parametrization", max_hole_size=200)  # doctest: +SKIP
     """
-    from meshparam.validation import check_surface
+    from meshparam.surface.validation import check_surface
 
     ms = ctx.ms
     calls = []
@@ -343,7 +343,7 @@ def compute_texcoord_by_spherical_parametrization(
     """The source surface of the current sphere map, textured by it: per-wedge texture coordinates.
 
     Adds a new current layer with the source's vertex and face rows and, for every face corner, the
-    texture coordinate of its sphere point (:func:`meshparam.uv.sphere_uv`): ``equirectangular``
+    texture coordinate of its sphere point (:func:`meshparam.surface.uv.sphere_uv`): ``equirectangular``
     (longitude, latitude) or ``octahedral``. A seam cuts wedges, not vertices; saved as OBJ or PLY
     (:func:`meshparam.filters.save_current_mesh`) the coordinates go with it, so MeshLab or Blender can
     put a spherical image on the surface.
@@ -368,7 +368,7 @@ def compute_texcoord_by_spherical_parametrization(
     import numpy as np
     import pymeshlab
 
-    from meshparam.uv import sphere_uv, uv_signed_areas
+    from meshparam.surface.uv import sphere_uv, uv_signed_areas
 
     rec, V, U, F, label = _map_and_source(ctx)
     UV, seam = sphere_uv(U, F, projection)
@@ -384,7 +384,7 @@ def generate_resampling_by_spherical_parametrization(
     """The source surface of the current sphere map, sampled at the vertices of a level-``level`` icosphere.
 
     Adds a new current layer with the icosphere's faces and, for each of its vertices, the point of the
-    source surface that the sphere map takes there (:func:`meshparam.resample.resample_surface`): every
+    source surface that the sphere map takes there (:func:`meshparam.surface.resample.resample_surface`): every
     surface resampled at the same level is in one-to-one correspondence, vertex for vertex.
 
     Parameters
@@ -407,7 +407,7 @@ def generate_resampling_by_spherical_parametrization(
     import numpy as np
     import pymeshlab
 
-    from meshparam.resample import icosphere, resample_surface
+    from meshparam.surface.resample import icosphere, resample_surface
 
     rec, V, U, F, label = _map_and_source(ctx)
     P, G = icosphere(level)
@@ -442,7 +442,7 @@ def compute_scalar_by_parametrization_distortion_per_face(
     -------
     dict
         ``attributes`` (the names added), ``quality``, ``source_mesh_id``, ``metrics``
-        (:func:`meshparam.metrics.sphere_distortion`), and the two per-face arrays
+        (:func:`meshparam.surface.metrics.sphere_distortion`), and the two per-face arrays
         ``angle_distortion_deg`` and ``log2_area_ratio``, shape (m,).
 
     Raises
@@ -453,7 +453,7 @@ def compute_scalar_by_parametrization_distortion_per_face(
     """
     import numpy as np
 
-    from meshparam.metrics import angle_distortion, area_ratios, sphere_distortion
+    from meshparam.surface.metrics import angle_distortion, area_ratios, sphere_distortion
 
     rec = ctx.record()
     U, F = ctx.arrays()

@@ -53,7 +53,7 @@ def generate_tetrahedral_mesh(ctx, *,
 
     The tets go to the side store; their boundary surface becomes a new current layer. The boundary
     is fTetWild's remeshed envelope of the surface (within ``envelope`` of it), not the surface
-    itself: new vertices, and different from run to run. Calls :func:`meshparam.tetrahedralize.tetrahedralize`.
+    itself: new vertices, and different from run to run. Calls :func:`meshparam.solid.tetrahedralize.tetrahedralize`.
 
     Parameters
     ----------
@@ -80,8 +80,8 @@ def generate_tetrahedral_mesh(ctx, *,
     MeshValidationError
         fTetWild's solid is not one solid with one genus-0 boundary (try a smaller edge length).
     """
-    from meshparam.tetrahedralize import tetrahedralize
-    from meshparam.tetvalidation import validate_tet_mesh
+    from meshparam.solid.tetrahedralize import tetrahedralize
+    from meshparam.solid.validation import validate_tet_mesh
 
     V, F = ctx.arrays()
     size = ({"edge_length_fraction": _fraction(edge_length)} if isinstance(edge_length, pymeshlab.PercentageValue)
@@ -202,7 +202,7 @@ def compute_scalar_by_parametrization_distortion_per_tet(
         ``stretch_factor`` (k,): ``sigma = (|tau|/|M|) / (|f(tau)|/|f(M)|)`` (4.16; 1 where volume is
         preserved, ``inf`` for a flat image); ``inverted`` (k,) bool; ``source_volume`` and
         ``image_volume`` (k,), signed; ``source_mesh_id``; ``metrics``
-        (:func:`meshparam.tetbijectivity.tet_volume_metrics`).
+        (:func:`meshparam.solid.bijectivity.tet_volume_metrics`).
 
     Raises
     ------
@@ -211,8 +211,8 @@ def compute_scalar_by_parametrization_distortion_per_tet(
         or its source solid was removed or changed.
     """
     from meshparam.backends import get_backend
-    from meshparam.tetbijectivity import inverted_tet_mask, tet_volume_metrics
-    from meshparam.tetlaplacian import tet_volumes
+    from meshparam.solid.bijectivity import inverted_tet_mask, tet_volume_metrics
+    from meshparam.solid.laplacian import tet_volumes
 
     rec, V, T, U = ball_map_arrays(ctx)
     return {"source_mesh_id": rec.source_id,

@@ -3,14 +3,14 @@
  *
  * Twins: meshparam.backends.numpy_backend.{tet_volumes, tet_cotangent_edge_weights,
  * tet_stretch_edge_weights, tet_stretch_factors}, equal to the functions of the same names in
- * meshparam.tetlaplacian (the stretch factors to meshparam.tetbijectivity's sigma).
+ * meshparam.solid.laplacian (the stretch factors to meshparam.solid.bijectivity's sigma).
  * Arrays: V, U (n, 3) double; T (k, 4) long; outputs (k,) or (k, 6) double, C order.
- * Edge order of a (k, 6) row, meshparam.tetlaplacian.TET_EDGES:
+ * Edge order of a (k, 6) row, meshparam.solid.laplacian.TET_EDGES:
  *     (1, 2) (2, 0) (0, 1) (3, 0) (3, 1) (3, 2); column e and column (e + 3) % 6 are opposite.
  */
 #include "common.h"
 
-/* Everything meshparam.tetlaplacian._tet_terms computes for one tet: returns 6 * signed volume,
+/* Everything meshparam.solid.laplacian._tet_terms computes for one tet: returns 6 * signed volume,
  * writes W_e = -(N_a . N_b) / 36 for the six edges e = (a, b) (N_a the area vector of the face
  * opposite corner a) and the six edge lengths. Written out, not looped over tables of corners:
  * PoCL's code for it is ~20% faster. */
@@ -51,7 +51,7 @@ inline double signed_volume(__global const double *X, __global const long *T, co
     return dot3(d1, cross3(d2, d3)) / 6.0;
 }
 
-/* meshparam.tetlaplacian._guarded_weights for one tet: s * W / |tau| with
+/* meshparam.solid.laplacian._guarded_weights for one tet: s * W / |tau| with
  * s = min(1, clamp / max |cot(image dihedral)|), all six zero when the tet is degenerate or any
  * weight is not finite. NaN propagates through the max and the min as in NumPy. The six edges
  * are spelled out: a loop over (e + 3) % 6 made PoCL's code 2x slower. */

@@ -2,7 +2,7 @@
  *
  * Twins: meshparam.backends.numpy_backend.{face_areas, face_cotangent_weights,
  * face_stretch_weights}, equal to meshparam.geometry.face_areas,
- * meshparam.laplacian.cotangent_corner_weights and meshparam.laplacian.stretch_corner_weights.
+ * meshparam.surface.laplacian.cotangent_corner_weights and meshparam.surface.laplacian.stretch_corner_weights.
  * Arrays: V, U (n, 3) double; F (m, 3) long; outputs (m,) or (m, 3) double, C order.
  */
 #include "common.h"
@@ -14,7 +14,7 @@ inline double double_area(const double3 p0, const double3 p1, const double3 p2)
     return sqrt(dot3(c, c));
 }
 
-/* Cotangent at each corner, guarded as meshparam.laplacian.cotangents: a face with a non-finite
+/* Cotangent at each corner, guarded as meshparam.surface.laplacian.cotangents: a face with a non-finite
  * cotangent (zero area) gets zeros; a face whose largest |cot| exceeds clamp has all three scaled
  * by clamp / max (one factor keeps the element matrix PSD). Corner k: a = p[k+1] - p[k],
  * b = p[k+2] - p[k], cot = a.b / |a0 x b0|. Written out (no loop over an array of points):

@@ -10,10 +10,10 @@ from __future__ import annotations
 import numpy as np
 
 from .geometry import face_areas
-from .metrics import angle_distortion
-from .tetbijectivity import inverted_tet_mask
-from .tetlaplacian import tet_volumes
-from .tetvalidation import face_owner_tets
+from .solid.bijectivity import inverted_tet_mask
+from .solid.laplacian import tet_volumes
+from .solid.validation import face_owner_tets
+from .surface.metrics import angle_distortion
 
 __all__ = ["sphere_fields", "ball_fields", "SPHERE_FACE_FIELDS", "BALL_POINT_FIELDS",
            "BALL_CELL_FIELDS"]

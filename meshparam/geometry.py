@@ -1,7 +1,7 @@
 """Elementary per-face geometry: areas, normals, corner angles, normalisation.
 
 The products are written coordinate by coordinate on gathered columns: on 100K faces this is
-3-4x faster than ``np.cross`` on (m, 3) rows (measured 3.3 ms against 11.8 ms for the areas).
+3-4x faster than ``np.cross`` on (m, 3) rows (docs/decisions.md D14).
 """
 from __future__ import annotations
 
@@ -12,8 +12,7 @@ def element_columns(X: np.ndarray, ET: np.ndarray):
     """Corner coordinates of elements as lists of (m,) arrays, ``[[x0, y0, z0], [x1, y1, z1], ...]``.
 
     ``ET`` is the (c, m) transposed element array (a contiguous copy of ``E.T`` gathers fastest). Each
-    coordinate is gathered from its own 1-D column view (at 1M tets 0.070 s for the 12 gathers against
-    0.085 s with 2-D indexing, 0.063 s where ``X`` is the transpose of a (3, n) array).
+    coordinate is gathered from its own 1-D column view (faster than 2-D indexing; docs/decisions.md D14).
     """
     cols = [X[:, a] for a in range(3)]
     return [[col[ET[k]] for col in cols] for k in range(ET.shape[0])]

@@ -20,8 +20,8 @@ import numpy as np
 from .atomic import write_atomic
 from .errors import BackendUnavailableError, MeshParamError
 from .geometry import face_areas, face_normals_unnormalized, signed_volume
-from .bijectivity import folded_faces
-from .metrics import angle_distortion
+from .surface.bijectivity import folded_faces
+from .surface.metrics import angle_distortion
 
 __all__ = ["render_sphere_map", "matplotlib_available"]
 

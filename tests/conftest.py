@@ -10,7 +10,6 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 MESHES = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
@@ -26,14 +25,14 @@ def pytest_sessionstart(session):
 
 def icosphere(level: int = 3):
     """Unit icosphere: the icosahedron subdivided ``level`` times, vertices projected to r = 1
-    (:func:`meshparam.resample.icosphere`, whose properties tests/test_resample.py checks)."""
-    from meshparam.resample import icosphere as _icosphere
+    (:func:`meshparam.surface.resample.icosphere`, whose properties tests/test_resample.py checks)."""
+    from meshparam.surface.resample import icosphere as _icosphere
 
     return _icosphere(level)
 
 
 def load(name: str):
-    from meshparam.io import read_surface
+    from meshparam.surface.io import read_surface
 
     path = MESHES / name
     if not path.exists():

@@ -193,9 +193,9 @@ def check(code: int, src: Path, out: Path, err: str, *, surface: bool, solid: Pa
 
 
 def _check_sphere(src: Path, out: Path) -> list[str]:
-    from meshparam.bijectivity import folded_faces
-    from meshparam.io import read_surface
-    from meshparam.validation import validate_surface
+    from meshparam.surface.bijectivity import folded_faces
+    from meshparam.surface.io import read_surface
+    from meshparam.surface.validation import validate_surface
 
     V, F = read_surface(src)
     U, G = read_surface(out)
@@ -212,9 +212,9 @@ def _check_sphere(src: Path, out: Path) -> list[str]:
 
 
 def _check_ball(src: Path, out: Path) -> list[str]:
-    from meshparam.tetio import read_tet_mesh
-    from meshparam.tetlaplacian import tet_volumes
-    from meshparam.tetvalidation import validate_tet_mesh
+    from meshparam.solid.io import read_tet_mesh
+    from meshparam.solid.laplacian import tet_volumes
+    from meshparam.solid.validation import validate_tet_mesh
 
     V, T = read_tet_mesh(src)
     U, S = read_tet_mesh(out)

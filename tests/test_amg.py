@@ -1,16 +1,15 @@
-"""AMG-preconditioned Dirichlet solves (meshparam.amg) and the large-solid path of the ball map."""
+"""AMG-preconditioned Dirichlet solves (meshparam.linalg.amg) and the large-solid path of the ball map."""
 import numpy as np
 import pytest
-
-from meshparam.amg import AMGDirichletSolver, amg_available
-from meshparam.errors import NumericalError
-from meshparam.maps import ball
-from meshparam.solvers import DirichletSolver
-from meshparam.tetbijectivity import inverted_tets
-from meshparam.tetlaplacian import TetLaplacianPattern, tet_cotangent_edge_weights
-from meshparam.tetvalidation import boundary_faces
-
 from tetmeshes import ball_grid
+
+from meshparam.errors import NumericalError
+from meshparam.linalg.amg import AMGDirichletSolver, amg_available
+from meshparam.linalg.solvers import DirichletSolver
+from meshparam.maps import ball
+from meshparam.solid.bijectivity import inverted_tets
+from meshparam.solid.laplacian import TetLaplacianPattern, tet_cotangent_edge_weights
+from meshparam.solid.validation import boundary_faces
 
 pytestmark = pytest.mark.skipif(not amg_available(), reason="pyamg not installed")
 

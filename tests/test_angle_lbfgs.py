@@ -3,18 +3,17 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import MESHES, icosphere, load
+from fuzzing import Source, mutate
 
 import meshparam as mp
-from meshparam.bijectivity import folded_faces
 from meshparam.geometry import face_areas, normalize_surface
-from meshparam.laplacian import cotangents
 from meshparam.maps.angle_lbfgs import mips_energy, refine_conformal_lbfgs
 from meshparam.maps.area_lbfgs import corner_incidence
 from meshparam.maps.conformal import conformal_core
-from meshparam.metrics import angle_distortion
-
-from conftest import MESHES, icosphere, load
-from fuzzing import Source, mutate
+from meshparam.surface.bijectivity import folded_faces
+from meshparam.surface.laplacian import cotangents
+from meshparam.surface.metrics import angle_distortion
 
 
 def _terms(V, F):
@@ -84,7 +83,7 @@ FOLDING_MUTANTS = [("knight_1k.off", 448), ("knight_1k.off", 496), ("knight_1k.o
 
 @pytest.mark.parametrize("name, index", FOLDING_MUTANTS)
 def test_folding_mutants_map_fold_free_through_the_fallback(name, index, tmp_path):
-    from meshparam.io import read_surface
+    from meshparam.surface.io import read_surface
 
     path = MESHES / name
     if not path.exists():

@@ -3,17 +3,17 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import icosphere
+from tetmeshes import ball_grid, cube_grid, shared_tet, symmetric_ball_grid
 
 from meshparam.apps.cutting import LevelCutMesh, volume_fraction_above
 from meshparam.apps.hollow import hollow_shell
 from meshparam.apps.partition import equal_volume_partition
-from meshparam.cli_apps import surface_topology
+from meshparam.cli.apps import surface_topology
 from meshparam.errors import MeshValidationError, ParameterError
-from meshparam.tetlaplacian import tet_volumes
-from meshparam.tetvalidation import boundary_faces, validate_tet_mesh
-from meshparam.validation import check_surface
-from conftest import icosphere
-from tetmeshes import ball_grid, cube_grid, shared_tet, symmetric_ball_grid
+from meshparam.solid.laplacian import tet_volumes
+from meshparam.solid.validation import boundary_faces, validate_tet_mesh
+from meshparam.surface.validation import check_surface
 
 ELLIPSOID = np.diag([2.0, 1.0, 0.5])
 

@@ -3,14 +3,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import MESHES, icosphere
 
 import meshparam as mp
-from meshparam.bijectivity import folded_faces
 from meshparam.geometry import face_areas
 from meshparam.maps import area_lbfgs as al
-from meshparam.metrics import area_ratios
-
-from conftest import MESHES, icosphere
+from meshparam.surface.bijectivity import folded_faces
+from meshparam.surface.metrics import area_ratios
 
 
 def _squeezed(V, power=3.0):
@@ -71,7 +70,7 @@ def test_a_squeezed_sphere_becomes_equiareal_and_stays_fold_free(orientation):
 def test_sem_goes_on_to_the_descent_where_it_stays_far_from_equiareal():
     """knight_1k: the refined SEM's candidates stop at SD 0.55 (its conformal map crushes faces to 1e-7 of
     their share); the descent takes it below 0.2, fold-free. bunny_7k: 0.097 -> 2 area_tolerance."""
-    from meshparam.io import read_surface
+    from meshparam.surface.io import read_surface
 
     V, F = read_surface(MESHES / "knight_1k.off")
     res = mp.spherical_area_preserving_map_result(V, F)

@@ -1,13 +1,12 @@
 """Whole maps through the OpenCL and NumPy backends agree (issue 4); the report names the backend."""
 import numpy as np
 import pytest
+from conftest import load
+from tetmeshes import shared_tet
 
 import meshparam as mp
 from meshparam.backends import opencl_available
 from meshparam.maps.ball import ball_volume_preserving_map_result
-
-from conftest import load
-from tetmeshes import shared_tet
 
 needs_opencl = pytest.mark.skipif(not opencl_available(), reason="no OpenCL float64 device (install PoCL)")
 
@@ -51,8 +50,9 @@ def test_auto_picks_numpy_for_small_work(monkeypatch):
 def test_cli_ball_backend_opencl_reports_the_device(tmp_path):
     import json
 
-    from meshparam.cli import main
     from tetmeshes import TET_MESHES
+
+    from meshparam.cli import main
 
     src = TET_MESHES / "spot_tet.mesh"
     if not src.exists():
@@ -69,7 +69,7 @@ def test_cli_backend_opencl_without_device_exits_4(tmp_path, monkeypatch, capsys
 
     monkeypatch.setenv("MESHPARAM_OPENCL_DEVICE", "no-such-device")
     V, F = load("knight_1k.off")
-    from meshparam.io import write_surface
+    from meshparam.surface.io import write_surface
 
     src = tmp_path / "k.obj"
     write_surface(src, V, F)

@@ -1,22 +1,28 @@
 """VSEM ball maps: analytic cases, the published variant against the refined one, contracts."""
 import numpy as np
 import pytest
+from tetmeshes import ball_grid, cube_grid, shared_tet
 
-from meshparam.errors import MeshValidationError
 from meshparam.backends import get_backend
-from meshparam.maps.ball import (CURVATURE_CLIP, GRAPH_REGULARIZATION, METRIC_SHIFT, _curvature_metric,
-                                  ball_volume_preserving_map, ball_volume_preserving_map_result, lbfgs_iteration_cap,
-                                  normalize_solid)
-from meshparam.solvers import DirichletSolver
+from meshparam.errors import MeshValidationError
+from meshparam.geometry import face_areas
+from meshparam.linalg.solvers import DirichletSolver
+from meshparam.maps.ball import (
+    CURVATURE_CLIP,
+    GRAPH_REGULARIZATION,
+    METRIC_SHIFT,
+    _curvature_metric,
+    ball_volume_preserving_map,
+    ball_volume_preserving_map_result,
+    lbfgs_iteration_cap,
+    normalize_solid,
+)
 from meshparam.maps.untangle import polish_ball_map, untangle_ball_map
 from meshparam.maps.volume_newton import refine_volume
-from meshparam.bijectivity import face_dets, folded_faces
-from meshparam.geometry import face_areas
-from meshparam.tetbijectivity import inverted_tets
-from meshparam.tetlaplacian import TetLaplacianPattern, tet_cotangent_edge_weights, tet_volumes
-from meshparam.tetvalidation import boundary_faces
-
-from tetmeshes import ball_grid, cube_grid, shared_tet
+from meshparam.solid.bijectivity import inverted_tets
+from meshparam.solid.laplacian import TetLaplacianPattern, tet_cotangent_edge_weights, tet_volumes
+from meshparam.solid.validation import boundary_faces
+from meshparam.surface.bijectivity import face_dets, folded_faces
 
 
 def _contract(V, T, U):

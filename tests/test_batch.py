@@ -19,11 +19,11 @@ import pytest
 pytest.importorskip("distributed")
 pd = pytest.importorskip("pandas")
 
+from conftest import MESHES, icosphere, needs_meshes  # noqa: E402
+
 from meshparam import batch  # noqa: E402
 from meshparam.cli import main  # noqa: E402
-from meshparam.io import read_surface, write_surface  # noqa: E402
-
-from conftest import MESHES, icosphere, needs_meshes  # noqa: E402
+from meshparam.surface.io import read_surface, write_surface  # noqa: E402
 
 SMALL = ["knight_1k.off", "bumpy_sphere_2k.off"]
 
@@ -127,7 +127,7 @@ def test_targets_mirror_the_tree_and_stay_inside():
     assert batch.make_job("ball").targets(rel) == (PurePosixPath("sub/a.vtu"), PurePosixPath("sub/a.json"))
     assert batch.make_job("partition").targets(rel) == (PurePosixPath("sub/a"), PurePosixPath("sub/a/report.json"))
     assert batch.make_job("repair_then_sphere_map").targets(rel)[1] == PurePosixPath("sub/a/pipeline_report.json")
-    assert batch._safe_relative("../x.obj") is None and batch._safe_relative("/etc/x.obj") is None
+    assert batch.inputs._safe_relative("../x.obj") is None and batch.inputs._safe_relative("/etc/x.obj") is None
 
 
 def test_cleanup_removes_only_its_own_temporary_files(tmp_path):
@@ -135,7 +135,7 @@ def test_cleanup_removes_only_its_own_temporary_files(tmp_path):
     other = tmp_path / ".a.b.0123456789ab.tmp.obj"  # the mesh a.b.obj's, still being written
     for p in (mine, other, tmp_path / "a.obj.keep"):
         p.write_text("x")
-    batch._clean_partial([(tmp_path / "a.obj", False)])
+    batch.child._clean_partial([(tmp_path / "a.obj", False)])
     assert not mine.exists() and other.exists() and (tmp_path / "a.obj.keep").exists()
 
 
@@ -175,7 +175,7 @@ def test_cancel_file_stops_a_running_mesh(tmp_path):
 
     threading.Thread(target=later).start()
     t = time.perf_counter()
-    code, status, _, wall, _ = batch._launch(["demo", "--out", str(tmp_path / "demo")], timeout=60,
+    code, status, _, wall, _ = batch.child._launch(["demo", "--out", str(tmp_path / "demo")], timeout=60,
                                              memory_limit=None, running=None, cancel=cancel)
     assert status == "interrupted" and code is None and wall < 5 and time.perf_counter() - t < 5
 

@@ -1,10 +1,9 @@
 """Fold check (App. B.1) and repair (App. B.2) on sphere maps with planted folds."""
 import numpy as np
-
-from meshparam.bijectivity import folded_faces, mean_value_weights, repair_sphere_folds
-from meshparam.maps.area_newton import fold_free_step
-
 from conftest import icosphere
+
+from meshparam.maps.area_newton import fold_free_step
+from meshparam.surface.bijectivity import folded_faces, mean_value_weights, repair_sphere_folds
 
 
 def _plant_fold(V, F, vertex):
@@ -74,7 +73,7 @@ def test_fold_free_step_damps_only_what_folds():
 def test_repair_handles_scattered_folds_each_in_its_own_chart():
     # two folds on opposite sides of the sphere: their common mean is near the centre, so one chart
     # for both (the old repair) was meaningless; each region gets its own
-    from meshparam.bijectivity import folded_faces, repair_sphere_folds
+    from meshparam.surface.bijectivity import folded_faces, repair_sphere_folds
 
     V, F = icosphere(3)
     U = V.copy()
@@ -92,7 +91,7 @@ def test_repair_handles_scattered_folds_each_in_its_own_chart():
 def test_untangle_region_unfolds_a_vertex_pushed_past_its_ring():
     # the untangling fallback of the repair: a vertex moved across its neighbours' ring (the
     # convex combination would also fix this one; here the untangler is called directly)
-    from meshparam.bijectivity import _rotation_to_south, _untangle_region, folded_faces
+    from meshparam.surface.bijectivity import _rotation_to_south, _untangle_region, folded_faces
 
     V, F = icosphere(3)
     U = V.copy()

@@ -11,12 +11,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import MESHES, needs_meshes
 
 import meshparam
 from meshparam.cli import main
-from meshparam.io import read_surface, write_surface
-
-from conftest import MESHES, needs_meshes
+from meshparam.surface.io import read_surface, write_surface
 
 REPO = Path(__file__).resolve().parents[1]
 SPOT = Path(str(files("meshparam.data") / "spot.obj"))
@@ -225,9 +224,9 @@ def test_bad_meshes_exit_3(tmp_path, capsys, name, defect):
 
 
 def test_unavailable_solver_exit_4(tmp_path, capsys, monkeypatch):
-    import meshparam.solvers
+    import meshparam.linalg.solvers
 
-    monkeypatch.setattr(meshparam.solvers, "cholmod_available", lambda: False)
+    monkeypatch.setattr(meshparam.linalg.solvers, "cholmod_available", lambda: False)
     assert main(["sphere", str(SPOT), str(tmp_path / "out.obj"), "--solver", "cholmod"]) == 4
     assert "scikit-sparse" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
@@ -252,7 +251,7 @@ def test_sphere_image_of_a_mesh_maps_again(tmp_path, capsys):
     # the knight's own sphere image (faces down to 1e-13 area) as input: it maps, honouring the
     # contract (rows, radius, no fold), or it is refused with exit 3; never exit 1
     from meshparam import spherical_conformal_map
-    from meshparam.io import read_surface, write_surface
+    from meshparam.surface.io import read_surface, write_surface
 
     V, F = read_surface(MESHES / "knight_1k.off")
     src = tmp_path / "knight_sphere.obj"
@@ -291,7 +290,7 @@ def test_best_angles_is_the_default(tmp_path, capsys):
         out = tmp_path / f"spot{len(flag)}.obj"
         assert main(["sphere", str(SPOT), str(out), "--report", "-", "-q", *flag]) == 0
         reports[bool(flag)] = json.loads(capsys.readouterr().out)
-        U, G = meshparam.io.read_surface(out)
+        U, G = meshparam.surface.io.read_surface(out)
         assert np.abs(np.linalg.norm(U, axis=1) - 1).max() < 1e-9
     assert reports[True]["best_angles"] is True and reports[False]["best_angles"] is True
     assert reports[True]["metrics"]["folded_faces"] == 0

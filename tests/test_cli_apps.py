@@ -6,15 +6,14 @@ import shutil
 
 import numpy as np
 import pytest
-
-from meshparam.cli import main
-from meshparam.cli_apps import surface_topology
-from meshparam.io import read_surface, write_surface
-from meshparam.tetio import read_tet_mesh, write_tet_mesh
-from meshparam.tetlaplacian import tet_volumes
-
 from conftest import MESHES, TET_MESHES, icosphere
 from test_cli_ball import PNG_MAGIC, needs_pytetwild, needs_spot_tet
+
+from meshparam.cli import main
+from meshparam.cli.apps import surface_topology
+from meshparam.solid.io import read_tet_mesh, write_tet_mesh
+from meshparam.solid.laplacian import tet_volumes
+from meshparam.surface.io import read_surface, write_surface
 
 SPOT_TET = TET_MESHES / "spot_tet.mesh"
 

@@ -12,17 +12,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import MESHES, TET_MESHES, icosphere
 
 import meshparam
 from meshparam.cli import main
 from meshparam.errors import BackendUnavailableError
 from meshparam.geometry import signed_volume
-from meshparam.io import write_surface
-from meshparam.tetio import read_tet_mesh
-from meshparam.tetlaplacian import tet_volumes
-from meshparam.tetvalidation import boundary_faces, validate_tet_mesh
-
-from conftest import MESHES, TET_MESHES, icosphere
+from meshparam.solid.io import read_tet_mesh
+from meshparam.solid.laplacian import tet_volumes
+from meshparam.solid.validation import boundary_faces, validate_tet_mesh
+from meshparam.surface.io import write_surface
 
 SPOT_TET = TET_MESHES / "spot_tet.mesh"
 BAD_SURFACE = MESHES / "bad_fertility_genus4.off"
@@ -41,7 +40,7 @@ needs_spot_tet = pytest.mark.skipif(not SPOT_TET.exists(), reason=f"shared tet m
 
 
 def _pytetwild_usable() -> bool:
-    from meshparam.tetrahedralize import import_pytetwild
+    from meshparam.solid.tetrahedralize import import_pytetwild
 
     try:
         import_pytetwild()
@@ -107,7 +106,7 @@ def test_a_map_with_inverted_tets_is_refused_unless_allowed(tmp_path, capsys, mo
     from tetmeshes import cube_grid
 
     import meshparam.maps.ball as ball_module
-    from meshparam.tetio import write_tet_mesh
+    from meshparam.solid.io import write_tet_mesh
 
     real = ball_module.ball_volume_preserving_map_result
 
@@ -243,7 +242,7 @@ def test_tetrahedralize_an_icosphere(tmp_path, capsys, ico_obj, ext):
 @needs_pytetwild
 def test_tetrahedralize_function_orients_and_compacts(tmp_path, monkeypatch):
     """Inward-facing input too: positive tets, every vertex used, one genus-0 boundary; no stray files."""
-    from meshparam.tetrahedralize import tetrahedralize
+    from meshparam.solid.tetrahedralize import tetrahedralize
 
     monkeypatch.chdir(tmp_path)  # fTetWild writes __tracked_surface.stl into the working directory
     V, F = icosphere(2)
@@ -262,7 +261,7 @@ def test_tetrahedralize_function_orients_and_compacts(tmp_path, monkeypatch):
 def test_a_crash_of_ftetwild_is_a_named_rejection(tmp_path, monkeypatch, capsys, ico_obj, death):
     """fTetWild segfaults on some spiked surfaces (a fuzz mutant of bumpy_sphere_2k): it runs in a child
     process, so the caller gets exit 3 naming the surface and how fTetWild ended, and nothing is written."""
-    import meshparam.tetrahedralize as mt
+    import meshparam.solid.tetrahedralize as mt
 
     (tmp_path / "crashing_child.py").write_text(f"import os, signal, sys\n{death}\n")
     monkeypatch.setenv("PYTHONPATH", str(tmp_path))
@@ -282,7 +281,7 @@ def test_ftetwild_past_its_time_limit_is_a_named_rejection(tmp_path, monkeypatch
     child is killed and the caller gets exit 3 naming the limit, with nothing written."""
     import time
 
-    import meshparam.tetrahedralize as mt
+    import meshparam.solid.tetrahedralize as mt
 
     (tmp_path / "slow_child.py").write_text("import time\ntime.sleep(60)\n")
     monkeypatch.setenv("PYTHONPATH", str(tmp_path))
@@ -303,7 +302,7 @@ def test_ftetwild_past_its_time_limit_is_a_named_rejection(tmp_path, monkeypatch
 
 def test_tetrahedralize_rejects_bad_options():
     from meshparam.errors import MeshParamError
-    from meshparam.tetrahedralize import tetrahedralize
+    from meshparam.solid.tetrahedralize import tetrahedralize
 
     V, F = icosphere(1)
     for kwargs in ({"edge_length": -1.0}, {"edge_length_fraction": 0.0}, {"epsilon": 1.5}):
@@ -313,10 +312,10 @@ def test_tetrahedralize_rejects_bad_options():
 
 @needs_pytetwild
 def test_tetrahedralize_decimates_large_inputs(caplog):
-    from meshparam.tetrahedralize import tetrahedralize
+    from meshparam.solid.tetrahedralize import tetrahedralize
 
     V, F = icosphere(3)  # 1280 faces
-    with caplog.at_level("INFO", logger="meshparam.tetrahedralize"):
+    with caplog.at_level("INFO", logger="meshparam.solid.tetrahedralize"):
         Vt, Tt = tetrahedralize(V, F, edge_length_fraction=0.1, max_faces=400, name="ico")
     assert "decimated ico from 1280 to" in caplog.text
     info = validate_tet_mesh(Vt, Tt)
@@ -324,8 +323,9 @@ def test_tetrahedralize_decimates_large_inputs(caplog):
 
 
 def test_tiny_detached_pieces_are_dropped():
-    from meshparam.tetrahedralize import _drop_small_pieces
     from tetmeshes import cube_grid
+
+    from meshparam.solid.tetrahedralize import _drop_small_pieces
 
     V, T = cube_grid(3)  # 162 tets of volume 1/162
     tiny = np.array([[0, 0, 5.0], [1e-2, 0, 5], [0, 1e-2, 5], [0, 0, 5.01]])

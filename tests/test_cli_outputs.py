@@ -7,13 +7,13 @@ import os
 
 import numpy as np
 import pytest
+from tetmeshes import cube_grid
 
-import meshparam.cli_sphere as cli_sphere
+import meshparam.cli.sphere as cli_sphere
 from meshparam.atomic import writable_folder_error
 from meshparam.cli import main
-from meshparam.io import read_surface, write_surface
-from meshparam.tetio import write_tet_mesh
-from tetmeshes import cube_grid
+from meshparam.solid.io import write_tet_mesh
+from meshparam.surface.io import read_surface
 
 
 @pytest.fixture

@@ -12,12 +12,11 @@ import json
 
 import numpy as np
 import pytest
+from conftest import MESHES
 
 from meshparam.cli import main
-from meshparam.io import read_surface
-from meshparam.metrics import sphere_distortion
-
-from conftest import MESHES
+from meshparam.surface.io import read_surface
+from meshparam.surface.metrics import sphere_distortion
 
 CORPUS = MESHES / "corpus"
 needs_corpus = pytest.mark.skipif(not CORPUS.is_dir(), reason=f"corpus not found at {CORPUS}")

@@ -1,4 +1,4 @@
-"""Correspondence through two sphere maps (meshparam.correspond, ``meshparam correspond``)."""
+"""Correspondence through two sphere maps (meshparam.surface.correspond, ``meshparam correspond``)."""
 from __future__ import annotations
 
 import csv
@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from meshparam.cli import main
-from meshparam.correspond import correspond, landmark_mobius
 from meshparam.errors import MeshParamError
-from meshparam.io import write_surface
-from meshparam.resample import icosphere
+from meshparam.surface.correspond import correspond, landmark_mobius
+from meshparam.surface.io import write_surface
+from meshparam.surface.resample import icosphere
 
 AXES = np.array([1.0, 1.6, 0.6])
 

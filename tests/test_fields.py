@@ -5,15 +5,14 @@ import json
 
 import numpy as np
 import pytest
+from conftest import MESHES, icosphere
 
 from meshparam.cli import main
 from meshparam.fields import ball_fields, sphere_fields
-from meshparam.io import read_surface, write_surface
-from meshparam.metrics import sphere_distortion
-from meshparam.tetbijectivity import inverted_tet_mask, tet_volume_metrics
-from meshparam.tetio import read_tet_mesh, write_tet_mesh
-
-from conftest import MESHES, icosphere
+from meshparam.solid.bijectivity import inverted_tet_mask, tet_volume_metrics
+from meshparam.solid.io import read_tet_mesh, write_tet_mesh
+from meshparam.surface.io import read_surface, write_surface
+from meshparam.surface.metrics import sphere_distortion
 
 meshio = pytest.importorskip("meshio")
 
@@ -95,7 +94,7 @@ def _ball(level=2):
 
 def test_ball_fields_identity_inversion_and_vtu(tmp_path):
     V, T = _ball()
-    from meshparam.tetlaplacian import tet_volumes
+    from meshparam.solid.laplacian import tet_volumes
 
     if (tet_volumes(V, T) < 0).any():
         T = T[:, [0, 2, 1, 3]]
@@ -179,7 +178,7 @@ def test_save_current_mesh_keeps_quality_and_colour(tmp_path):
 
 
 def test_input_attributes_are_named_when_dropped(tmp_path, capsys):
-    from meshparam.io import surface_attributes
+    from meshparam.surface.io import surface_attributes
 
     V, F = icosphere(2)
     obj = tmp_path / "a.obj"

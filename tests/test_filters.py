@@ -17,21 +17,25 @@ import pytest
 
 pymeshlab = pytest.importorskip("pymeshlab")
 
-from meshparam import filters  # noqa: E402
-from meshparam.bijectivity import folded_faces  # noqa: E402
-from meshparam.errors import BackendUnavailableError, MeshParamError  # noqa: E402
+from conftest import MESHES
 from meshparam.filters import store  # noqa: E402
 from meshparam.filters.cli import add_subcommands  # noqa: E402
-from meshparam.filters.errors import (FilterNameConflictError, FilterParameterError,  # noqa: E402
-                                      FilterPreconditionError, PipelineError, UnknownFilterError,
-                                      UnrepairableMeshError)
-from meshparam.filters.spec import (CATEGORIES, REGISTRY, build_spec, format_value,  # noqa: E402
-                                    parse_parameter_docs)
-from meshparam.geometry import signed_volume  # noqa: E402
-from meshparam.io import read_surface  # noqa: E402
-from meshparam.validation import validate_surface  # noqa: E402
+from meshparam.filters.errors import (  # noqa: E402
+    FilterNameConflictError,
+    FilterParameterError,
+    FilterPreconditionError,
+    PipelineError,
+    UnknownFilterError,
+    UnrepairableMeshError,
+)
+from meshparam.filters.spec import CATEGORIES, REGISTRY, build_spec, format_value, parse_parameter_docs  # noqa: E402
 
-from conftest import MESHES
+from meshparam import filters  # noqa: E402
+from meshparam.errors import BackendUnavailableError, MeshParamError  # noqa: E402
+from meshparam.geometry import signed_volume  # noqa: E402
+from meshparam.surface.bijectivity import folded_faces  # noqa: E402
+from meshparam.surface.io import read_surface  # noqa: E402
+from meshparam.surface.validation import validate_surface  # noqa: E402
 
 SPOT = MESHES / "spot.obj"
 BUNNY = MESHES / "bad_bunny_scan_holes.obj"
@@ -108,8 +112,8 @@ def test_docstring_agrees_with_signature(name):
 def test_defaults_agree_with_the_library():
     from meshparam import spherical_area_preserving_map, spherical_conformal_map
     from meshparam.maps.ball import ball_volume_preserving_map
-    from meshparam.tetbijectivity import INVERTED_VOLUME_RTOL
-    from meshparam.tetrahedralize import DEFAULT_EDGE_LENGTH_FRACTION, DEFAULT_EPSILON
+    from meshparam.solid.bijectivity import INVERTED_VOLUME_RTOL
+    from meshparam.solid.tetrahedralize import DEFAULT_EDGE_LENGTH_FRACTION, DEFAULT_EPSILON
 
     pairs = [("generate_spherical_conformal_parametrization", spherical_conformal_map),
              ("generate_spherical_area_preserving_parametrization", spherical_area_preserving_map),
@@ -379,8 +383,8 @@ def test_weakly_keyed_side_store_and_stale_tets():
 
 
 def test_tet_file_loaded_and_mapped_to_the_ball():
-    from meshparam.tetio import read_tet_mesh
-    from meshparam.tetvalidation import validate_tet_mesh
+    from meshparam.solid.io import read_tet_mesh
+    from meshparam.solid.validation import validate_tet_mesh
 
     ms = loaded(SPOT_TET)
     V, T = read_tet_mesh(SPOT_TET)
@@ -396,7 +400,7 @@ def test_tet_file_loaded_and_mapped_to_the_ball():
     assert per_tet["stretch_factor"].shape == (len(T),) and not per_tet["inverted"].any()
     # the layer's quality: log2 sigma of each face's own tet, log2 local volume ratio per vertex
     from meshparam.fields import ball_fields
-    from meshparam.tetvalidation import boundary_faces
+    from meshparam.solid.validation import boundary_faces
 
     mesh = ms.current_mesh()
     face_q, vertex_q = mesh.face_scalar_array(), mesh.vertex_scalar_array()
@@ -473,9 +477,9 @@ def test_shipped_tetrahedralize_then_ball_map(tmp_path, monkeypatch):
     the map's figures), so its call returns the shared spot_tet solid here and every figure is reproducible."""
     import types
 
-    import meshparam.tetrahedralize as tetrahedralize_module
-    from meshparam.tetio import read_tet_mesh
-    from meshparam.tetvalidation import boundary_faces
+    import meshparam.solid.tetrahedralize as tetrahedralize_module
+    from meshparam.solid.io import read_tet_mesh
+    from meshparam.solid.validation import boundary_faces
 
     Vf, Tf = read_tet_mesh(need(SPOT_TET))
     calls = []
@@ -621,7 +625,7 @@ def test_cli_apply_exit_codes(cli, tmp_path, capsys, monkeypatch):
     assert cli("apply", "meshing_repair_for_parametrization", tmp_path / "missing.obj", tmp_path / "m.obj") == 3
     assert not (tmp_path / "f.obj").exists() and not (tmp_path / "m.obj").exists()
 
-    import meshparam.tetrahedralize as tetrahedralize
+    import meshparam.solid.tetrahedralize as tetrahedralize
 
     def unavailable():
         raise BackendUnavailableError("tetrahedralization needs pytetwild (fTetWild): pip install pytetwild")
@@ -632,7 +636,7 @@ def test_cli_apply_exit_codes(cli, tmp_path, capsys, monkeypatch):
 
 
 def test_cli_apply_tet_mesh_in_and_out(cli, tmp_path):
-    from meshparam.tetio import read_tet_mesh
+    from meshparam.solid.io import read_tet_mesh
 
     src = need(SPOT_TET)
     out = tmp_path / "ball.mesh"
@@ -659,8 +663,9 @@ def test_cli_run(cli, tmp_path, capsys):
 
 def test_pipeline_schema_is_shipped_valid_and_used(tmp_path, capsys):
     jsonschema = pytest.importorskip("jsonschema")
-    from meshparam.cli import main
     from meshparam.filters.pipeline import PipelineError, check_pipeline, load_pipeline, pipeline_schema
+
+    from meshparam.cli import main
 
     schema = pipeline_schema()
     jsonschema.Draft202012Validator.check_schema(schema)

@@ -15,17 +15,17 @@ import pytest
 
 pymeshlab = pytest.importorskip("pymeshlab")
 
-from meshparam import filters  # noqa: E402
-from meshparam.cli_apps import surface_topology  # noqa: E402
-from meshparam.errors import BackendUnavailableError  # noqa: E402
+from conftest import MESHES
 from meshparam.filters import store  # noqa: E402
 from meshparam.filters.errors import FilterParameterError, FilterPreconditionError  # noqa: E402
 from meshparam.filters.spec import format_value, parse_parameter_docs  # noqa: E402
-from meshparam.io import read_surface  # noqa: E402
-from meshparam.tetlaplacian import tet_volumes  # noqa: E402
-from meshparam.tetvalidation import boundary_faces  # noqa: E402
 
-from conftest import MESHES
+from meshparam import filters  # noqa: E402
+from meshparam.cli.apps import surface_topology  # noqa: E402
+from meshparam.errors import BackendUnavailableError  # noqa: E402
+from meshparam.solid.laplacian import tet_volumes  # noqa: E402
+from meshparam.solid.validation import boundary_faces  # noqa: E402
+from meshparam.surface.io import read_surface  # noqa: E402
 
 SPOT = MESHES / "spot.obj"
 BUMPY = MESHES / "bumpy_sphere_2k.off"
@@ -40,7 +40,7 @@ def need(path):
 
 
 def need_pytetwild():
-    from meshparam.tetrahedralize import import_pytetwild
+    from meshparam.solid.tetrahedralize import import_pytetwild
 
     try:
         import_pytetwild()
@@ -204,7 +204,7 @@ def test_shipped_print_ready_hollow_shell(tmp_path):
 
 
 def test_shipped_equal_volume_partition(tmp_path):
-    from meshparam.tetio import read_tet_mesh
+    from meshparam.solid.io import read_tet_mesh
 
     need_pytetwild()
     reports = filters.run_pipeline("equal_volume_partition", need(BUMPY), tmp_path)

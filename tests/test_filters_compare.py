@@ -6,11 +6,11 @@ import pytest
 
 pymeshlab = pytest.importorskip("pymeshlab")
 
-from meshparam import filters  # noqa: E402
+from conftest import MESHES, icosphere
 from meshparam.filters import store  # noqa: E402
 from meshparam.filters.errors import FilterParameterError, FilterPreconditionError  # noqa: E402
 
-from conftest import MESHES, icosphere
+from meshparam import filters  # noqa: E402
 
 SPOT_TET = MESHES / "tet" / "spot_tet.mesh"
 

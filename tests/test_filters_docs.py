@@ -45,9 +45,10 @@ def test_table_has_one_row_per_filter():
 
 
 def test_cli_help_of_one_filter_and_of_run(capsys):
-    from meshparam.cli import main
     from meshparam.filters.pipeline import shipped_pipelines
     from meshparam.filters.registry import get_filter
+
+    from meshparam.cli import main
 
     spec = get_filter("generate_hollow_shell")
     assert main(["apply", "generate_hollow_shell", "--help"]) == 0

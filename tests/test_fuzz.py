@@ -9,7 +9,6 @@ category, recorded and printed).
 from __future__ import annotations
 
 import pytest
-
 from conftest import MESHES, TET_MESHES
 from fuzzing import campaign, failures, histogram
 
@@ -35,11 +34,11 @@ def _binary_file(name, tmp_path):
         pytest.skip(f"dev mesh {source} not available")
     path = tmp_path / name
     if path.suffix in (".ply", ".stl"):
-        from meshparam.io import read_surface, write_surface
+        from meshparam.surface.io import read_surface, write_surface
 
         write_surface(path, *read_surface(source))
     else:
-        from meshparam.tetio import read_tet_mesh, write_tet_mesh
+        from meshparam.solid.io import read_tet_mesh, write_tet_mesh
 
         write_tet_mesh(path, *read_tet_mesh(source))
     return path

@@ -4,12 +4,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.spatial import ConvexHull
+from tetmeshes import ball_grid, cube_grid, two_tets
 
 from meshparam.apps.ballmesh import uniform_ball_mesh
 from meshparam.apps.inverse import TetLocator, inverse_map, inverse_map_mesh
 from meshparam.errors import MeshParamError, MeshValidationError
-from meshparam.tetvalidation import boundary_faces
-from tetmeshes import ball_grid, cube_grid, two_tets
+from meshparam.solid.validation import boundary_faces
 
 
 def _signed_volumes(V, T):

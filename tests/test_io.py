@@ -1,4 +1,4 @@
-"""Tests of meshparam.io: row order kept, every format round-trips, errors name the file and defect."""
+"""Tests of meshparam.surface.io: row order kept, every format round-trips, errors name the file and defect."""
 from __future__ import annotations
 
 import os
@@ -7,13 +7,11 @@ import struct
 import igl
 import numpy as np
 import pytest
-
-import meshparam.io as mio
-from meshparam.errors import MeshParamError, MeshReadError, MeshValidationError
-from meshparam.io import SURFACE_FORMATS, read_surface, write_surface
-
 from conftest import MESHES, needs_meshes
 
+import meshparam.surface.io as mio
+from meshparam.errors import MeshParamError, MeshReadError, MeshValidationError
+from meshparam.surface.io import SURFACE_FORMATS, read_surface, write_surface
 
 
 def octahedron():

@@ -6,12 +6,12 @@ import re
 import meshio
 import numpy as np
 import pytest
+from tetmeshes import cube_grid
 
 from meshparam.cli import main
 from meshparam.errors import MeshReadError, MeshValidationError
-from meshparam.io import read_surface, sniff_format, write_surface
-from meshparam.tetio import read_tet_mesh, write_tet_mesh
-from tetmeshes import cube_grid
+from meshparam.solid.io import read_tet_mesh, write_tet_mesh
+from meshparam.surface.io import read_surface, sniff_format, write_surface
 
 V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]])
 F = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])

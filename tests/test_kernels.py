@@ -14,21 +14,30 @@ from importlib import resources
 
 import numpy as np
 import pytest
+from conftest import MESHES, icosphere
+from tetmeshes import TET_MESHES, cube_grid
 
 from meshparam import backends
 from meshparam.backends import gather, get_backend, numpy_backend
 from meshparam.errors import BackendUnavailableError, MeshParamError
 from meshparam.geometry import face_areas
-from meshparam.laplacian import (COT_CLAMP, LaplacianPattern, cotangent_corner_weights,
-                                 cotangent_laplacian, stretch_corner_weights,
-                                 stretch_laplacian)
-from meshparam.tetbijectivity import tet_volume_metrics
-from meshparam.tetlaplacian import (TetLaplacianPattern, tet_cotangent_edge_weights,
-                                    tet_stretch_edge_weights, tet_volumes, volumetric_laplacian,
-                                    volumetric_stretch_laplacian)
-
-from conftest import MESHES, icosphere
-from tetmeshes import TET_MESHES, cube_grid
+from meshparam.solid.bijectivity import tet_volume_metrics
+from meshparam.solid.laplacian import (
+    TetLaplacianPattern,
+    tet_cotangent_edge_weights,
+    tet_stretch_edge_weights,
+    tet_volumes,
+    volumetric_laplacian,
+    volumetric_stretch_laplacian,
+)
+from meshparam.surface.laplacian import (
+    COT_CLAMP,
+    LaplacianPattern,
+    cotangent_corner_weights,
+    cotangent_laplacian,
+    stretch_corner_weights,
+    stretch_laplacian,
+)
 
 RTOL = 1e-12
 
@@ -81,7 +90,7 @@ def _smooth_map(V):
 def _surface(name):
     if name == "icosphere3":
         return icosphere(3)
-    from meshparam.io import read_surface
+    from meshparam.surface.io import read_surface
 
     path = MESHES / name
     if not path.exists():
@@ -98,7 +107,7 @@ def _tets(name):
         interior = np.all((V > 1e-9) & (V < 1 - 1e-9), axis=1)
         rng = np.random.default_rng(3)
         return V + 0.08 * rng.uniform(-1, 1, V.shape) * interior[:, None], T
-    from meshparam.tetio import read_tet_mesh
+    from meshparam.solid.io import read_tet_mesh
 
     path = TET_MESHES / name
     if not path.exists():

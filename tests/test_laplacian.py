@@ -2,12 +2,10 @@
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from conftest import icosphere, load
 
 from meshparam.geometry import face_areas
-from meshparam.laplacian import (COT_CLAMP, LaplacianPattern, cotangent_laplacian, cotangents,
-                                 stretch_laplacian)
-
-from conftest import icosphere, load
+from meshparam.surface.laplacian import COT_CLAMP, LaplacianPattern, cotangent_laplacian, cotangents, stretch_laplacian
 
 
 def test_single_right_triangle_analytic():
@@ -125,7 +123,7 @@ def test_intrinsic_delaunay_laplacian():
     matrix, no edge weight is negative, L 1 = 0, and on a Delaunay mesh (an icosphere) it is (4.2)."""
     import igl
 
-    from meshparam.laplacian import intrinsic_delaunay
+    from meshparam.surface.laplacian import intrinsic_delaunay
 
     V, F = load("spot.obj")
     Fi, W = intrinsic_delaunay(V, F)

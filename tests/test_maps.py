@@ -3,13 +3,12 @@ import inspect
 
 import numpy as np
 import pytest
+from conftest import icosphere, load
 
 import meshparam as mp
-from meshparam.bijectivity import folded_faces
 from meshparam.geometry import signed_volume
-from meshparam.metrics import angle_distortion, sphere_distortion
-
-from conftest import icosphere, load
+from meshparam.surface.bijectivity import folded_faces
+from meshparam.surface.metrics import angle_distortion, sphere_distortion
 
 
 def _best_rotation(A, B):
@@ -114,8 +113,8 @@ def test_cem_energy_decreases_and_result_report():
     # map returned is the iterate of least energy
     assert np.all(h >= -1e-9) and h.min() < 0.5 * h[0]
     from meshparam.geometry import normalize_surface
-    from meshparam.laplacian import LaplacianPattern, cotangent_corner_weights
     from meshparam.maps.conformal import conformal_energy
+    from meshparam.surface.laplacian import LaplacianPattern, cotangent_corner_weights
 
     Vn = normalize_surface(V, F)[0]
     pat = LaplacianPattern(F, V.shape[0])
@@ -193,8 +192,8 @@ def test_mobius_balance_centres_the_barycentre_with_the_analytic_jacobian():
 def test_gauss_newton_block_system_matches_a_dense_assembly():
     # sum_e w_e J_e J_e^T + mu' (L kron I_2) assembled on the pattern and solved, against the same matrix
     # built densely corner by corner
-    from meshparam.laplacian import LaplacianPattern, cotangent_corner_weights
     from meshparam.maps.gauss_newton import BlockSystem
+    from meshparam.surface.laplacian import LaplacianPattern, cotangent_corner_weights
 
     V, F = icosphere(1)
     n, m, b = len(V), len(F), 2

@@ -6,13 +6,13 @@ import time
 
 import numpy as np
 import pytest
+from tetmeshes import cube_grid
 
 import meshparam as mp
 from meshparam.cli import main
 from meshparam.errors import MeshParamError, ParameterError
 from meshparam.params import MAX_PARTS, SPECS, check_options, option_range
-from meshparam.tetio import write_tet_mesh
-from tetmeshes import cube_grid
+from meshparam.solid.io import write_tet_mesh
 
 TETRA_V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=float)
 TETRA_F = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
@@ -128,7 +128,7 @@ def test_partition_parts_bounded_before_work(tmp_path, capsys, argv, match):
     (["--epsilon", "nan"], r"--epsilon=nan"),
 ])
 def test_tetrahedralize_options_bounded(tmp_path, capsys, argv, match):
-    from meshparam.io import write_surface
+    from meshparam.surface.io import write_surface
 
     src = tmp_path / "t.off"
     write_surface(src, TETRA_V, TETRA_F)

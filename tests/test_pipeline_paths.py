@@ -8,9 +8,10 @@ import pytest
 
 pytest.importorskip("pymeshlab")
 
-from meshparam.cli import main  # noqa: E402
 from meshparam.filters.errors import PipelineError  # noqa: E402
 from meshparam.filters.pipeline import inside, load_pipeline  # noqa: E402
+
+from meshparam.cli import main  # noqa: E402
 
 OFF_TEXT = "OFF\n4 4 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 2 1\n3 0 1 3\n3 0 3 2\n3 1 2 3\n"
 STEP = {"filter": "meshing_remove_duplicate_vertices", "native": True}

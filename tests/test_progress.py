@@ -4,14 +4,13 @@ from __future__ import annotations
 import io
 
 import numpy as np
+from conftest import icosphere
+from tetmeshes import ball_grid
 
 from meshparam import ball_volume_preserving_map, spherical_area_preserving_map
 from meshparam.cli import main
-from meshparam.io import write_surface
 from meshparam.progress import advance, done, reporting, stage
-
-from conftest import icosphere
-from tetmeshes import ball_grid
+from meshparam.surface.io import write_surface
 
 
 def test_silent_unless_asked(capsys):
@@ -78,8 +77,8 @@ def test_cli_quiet_shows_no_stage(tmp_path, capsys):
 def test_ftetwild_ticks_once_per_optimisation_pass():
     import pytest
 
-    from meshparam.tetrahedralize import FTETWILD_MAX_PASSES, import_pytetwild, tetrahedralize
     from meshparam.errors import BackendUnavailableError
+    from meshparam.solid.tetrahedralize import FTETWILD_MAX_PASSES, import_pytetwild, tetrahedralize
 
     try:
         import_pytetwild()

@@ -12,12 +12,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from meshparam.cli import main
-from meshparam.io import read_surface, write_surface
-
 from conftest import icosphere
 from test_cli_ball import needs_pytetwild
+
+from meshparam.cli import main
+from meshparam.surface.io import read_surface, write_surface
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 

@@ -1,4 +1,4 @@
-"""Resampling through the inverse sphere map (meshparam.resample, ``meshparam resample``)."""
+"""Resampling through the inverse sphere map (meshparam.surface.resample, ``meshparam resample``)."""
 from __future__ import annotations
 
 import json
@@ -8,9 +8,8 @@ import pytest
 
 from meshparam.cli import main
 from meshparam.errors import MeshParamError
-from meshparam.io import read_surface, write_surface
-from meshparam.resample import (icosphere, locate_on_sphere, resample_surface, spharm_evaluate, spharm_fit)
-
+from meshparam.surface.io import read_surface, write_surface
+from meshparam.surface.resample import icosphere, locate_on_sphere, resample_surface, spharm_evaluate, spharm_fit
 
 AXES = np.array([1.0, 1.5, 0.7])
 
@@ -22,7 +21,7 @@ def _rotation(seed=1):
 
 def test_icosphere_levels():
     from meshparam.geometry import signed_volume
-    from meshparam.validation import check_surface
+    from meshparam.surface.validation import check_surface
 
     for level in (0, 2, 3):
         P, G = icosphere(level)
@@ -127,7 +126,7 @@ def test_cli_resample(tmp_path):
 def test_real_harmonics_match_scipy():
     from scipy.special import sph_harm_y
 
-    from meshparam.resample import _real_sph_harm
+    from meshparam.surface.resample import _real_sph_harm
 
     P = icosphere(3)[0] @ _rotation(6).T
     A = _real_sph_harm(10, P)
@@ -190,6 +189,6 @@ def test_seam_faces_take_their_far_corners_past_the_edge():
 
 
 def sphere_uv_of(V, F):
-    from meshparam.uv import sphere_uv
+    from meshparam.surface.uv import sphere_uv
 
     return sphere_uv(V, F, "equirectangular")

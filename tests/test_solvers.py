@@ -2,12 +2,11 @@
 import numpy as np
 import pytest
 import scipy.sparse.linalg as spla
+from conftest import icosphere
 
 from meshparam.errors import NumericalError
-from meshparam.laplacian import LaplacianPattern, cotangent_corner_weights
-from meshparam.solvers import DirichletSolver, cholmod_available
-
-from conftest import icosphere
+from meshparam.linalg.solvers import DirichletSolver, cholmod_available
+from meshparam.surface.laplacian import LaplacianPattern, cotangent_corner_weights
 
 BACKENDS = ["scipy"] + (["cholmod"] if cholmod_available() else [])
 

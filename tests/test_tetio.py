@@ -1,15 +1,14 @@
-"""Tests of meshparam.tetio: every format round-trips rows exactly, errors name the file and defect."""
+"""Tests of meshparam.solid.io: every format round-trips rows exactly, errors name the file and defect."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
-
-import meshparam.tetio as tio
-from meshparam.errors import MeshParamError, MeshReadError, MeshValidationError
-from meshparam.tetio import TET_FORMATS, read_tet_mesh, write_tet_mesh
-from meshparam.tetvalidation import boundary_faces
-
 from tetmeshes import TET_MESHES, cube_grid, shared_tet
+
+import meshparam.solid.io as tio
+from meshparam.errors import MeshParamError, MeshReadError, MeshValidationError
+from meshparam.solid.io import TET_FORMATS, read_tet_mesh, write_tet_mesh
+from meshparam.solid.validation import boundary_faces
 
 
 def awkward_tets(seed=0):

@@ -5,17 +5,23 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.sparse as sp
-
-from meshparam.laplacian import COT_CLAMP
-from meshparam.solvers import DirichletSolver, cholmod_available
-from meshparam.tetbijectivity import inverted_tet_mask, inverted_tets, tet_volume_metrics
-from meshparam.tetlaplacian import (TET_EDGES, TetLaplacianPattern, tet_cotangent_edge_weights,
-                                    tet_dihedral_angles, tet_stretch_edge_weights, tet_volumes,
-                                    volumetric_laplacian, volumetric_stretch_energy,
-                                    volumetric_stretch_laplacian)
-from meshparam.tetvalidation import boundary_faces
-
 from tetmeshes import ball_grid, cube_grid, shared_tet, single_tet, two_tets
+
+from meshparam.linalg.solvers import DirichletSolver, cholmod_available
+from meshparam.solid.bijectivity import inverted_tet_mask, inverted_tets, tet_volume_metrics
+from meshparam.solid.laplacian import (
+    TET_EDGES,
+    TetLaplacianPattern,
+    tet_cotangent_edge_weights,
+    tet_dihedral_angles,
+    tet_stretch_edge_weights,
+    tet_volumes,
+    volumetric_laplacian,
+    volumetric_stretch_energy,
+    volumetric_stretch_laplacian,
+)
+from meshparam.solid.validation import boundary_faces
+from meshparam.surface.laplacian import COT_CLAMP
 
 
 def meshes():
@@ -325,7 +331,7 @@ def test_metrics_two_tets_analytic():
 
 
 def test_min_dihedral_angle_is_the_minimum_of_all_dihedral_angles():
-    from meshparam.tetlaplacian import min_dihedral_angle
+    from meshparam.solid.laplacian import min_dihedral_angle
 
     rng = np.random.default_rng(11)
     V, T = cube_grid(4)

@@ -1,17 +1,22 @@
-"""Tests of meshparam.tetvalidation: shared meshes accepted with their figures, each defect named."""
+"""Tests of meshparam.solid.validation: shared meshes accepted with their figures, each defect named."""
 from __future__ import annotations
 
 import pickle
 
 import numpy as np
 import pytest
+from tetmeshes import ball_grid, cube_grid, shared_tet, single_tet, two_tets
 
 from meshparam.errors import MeshParamError, MeshValidationError
-from meshparam.tetlaplacian import tet_dihedral_angles, tet_volumes
-from meshparam.tetvalidation import (TET_DEFECTS, TET_FACES, TetMeshInfo, boundary_faces, check_tet_mesh,
-                                     validate_tet_mesh)
-
-from tetmeshes import ball_grid, cube_grid, shared_tet, single_tet, two_tets
+from meshparam.solid.laplacian import tet_dihedral_angles, tet_volumes
+from meshparam.solid.validation import (
+    TET_DEFECTS,
+    TET_FACES,
+    TetMeshInfo,
+    boundary_faces,
+    check_tet_mesh,
+    validate_tet_mesh,
+)
 
 
 def defects_of(V, T, **kw):
@@ -280,7 +285,7 @@ def test_error_pickles_with_its_defects():
 
 
 def test_defect_order_is_the_documented_one():
-    import meshparam.tetvalidation as tv
+    import meshparam.solid.validation as tv
 
     doc = tv.__doc__.split("most fundamental first")[1]
     names = [w.strip("`,. \n()") for w in doc.split("``")[1::2]]
@@ -288,7 +293,7 @@ def test_defect_order_is_the_documented_one():
 
 
 def test_face_owner_tets_find_the_tet_of_each_face_in_any_order():
-    from meshparam.tetvalidation import TET_FACES, boundary_faces, face_owner_tets
+    from meshparam.solid.validation import TET_FACES, boundary_faces, face_owner_tets
 
     _, T = ball_grid(4)
     Fb = boundary_faces(T)

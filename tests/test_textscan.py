@@ -1,6 +1,6 @@
-"""The NumPy text scanners (meshparam.textscan) against the token-by-token readers they stand in front of.
+"""The NumPy text scanners (meshparam.surface.textscan) against the token-by-token readers they stand in front of.
 
-Every text reader of meshparam.io first tries its scanner and falls back to the exact token path; both
+Every text reader of meshparam.surface.io first tries its scanner and falls back to the exact token path; both
 must give the same arrays, or the same named error, on every input.
 """
 from __future__ import annotations
@@ -10,23 +10,23 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from meshparam import io as mio
-from meshparam import textscan
-from meshparam.errors import MeshParamError
-
 from fuzzing import Source, mutate
 
+from meshparam.errors import MeshParamError
+from meshparam.surface import io as mio
+from meshparam.surface import textscan
+from meshparam.surface.formats import obj, off, ply, stl
+
 MESHES = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
-_FAST = ("_read_obj_fast", "_read_off_fast", "_ply_ascii_numbers", "_stl_ascii_fast")
+_FAST = ((obj, "_read_obj_fast"), (off, "_read_off_fast"), (ply, "_ply_ascii_numbers"), (stl, "_stl_ascii_fast"))
 
 
 @contextlib.contextmanager
 def exact_path(monkeypatch):
     """The readers with their scanners switched off."""
     with monkeypatch.context() as m:
-        for fn in _FAST:
-            m.setattr(mio, fn, lambda *a, **k: None)
+        for module, fn in _FAST:
+            m.setattr(module, fn, lambda *a, **k: None)
         yield
 
 

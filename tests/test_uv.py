@@ -1,16 +1,15 @@
-"""Texture coordinates from a sphere map (meshparam.uv, ``meshparam sphere --uv``)."""
+"""Texture coordinates from a sphere map (meshparam.surface.uv, ``meshparam sphere --uv``)."""
 from __future__ import annotations
 
 import json
 
 import numpy as np
 import pytest
+from conftest import icosphere
 
 from meshparam.cli import main
-from meshparam.io import read_surface, write_surface
-from meshparam.uv import PROJECTIONS, sphere_uv, uv_signed_areas
-
-from conftest import icosphere
+from meshparam.surface.io import read_surface, write_surface
+from meshparam.surface.uv import PROJECTIONS, sphere_uv, uv_signed_areas
 
 
 def _rotated_icosphere(level=4, seed=0):

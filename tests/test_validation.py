@@ -1,4 +1,4 @@
-"""Tests of meshparam.validation: analytic cases built here, the real meshes, libigl cross-checks."""
+"""Tests of meshparam.surface.validation: analytic cases built here, the real meshes, libigl cross-checks."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -7,14 +7,12 @@ import igl
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from conftest import MESHES, icosphere, needs_meshes
 from scipy.sparse.csgraph import connected_components
 
 from meshparam.errors import MeshParamError, MeshValidationError
-from meshparam.io import read_surface
-from meshparam.validation import DEFECTS, SurfaceInfo, check_surface, graph_components, validate_surface
-
-from conftest import MESHES, icosphere, needs_meshes
-
+from meshparam.surface.io import read_surface
+from meshparam.surface.validation import DEFECTS, SurfaceInfo, check_surface, graph_components, validate_surface
 
 
 # ---------------------------------------------------------------------------- meshes built here
@@ -352,7 +350,7 @@ def test_suzanne_after_fan_triangulation():
 @pytest.mark.parametrize("case", ["welded_tetrahedra", "icosphere", "welded_icospheres"])
 def test_fan_count_by_pointer_doubling_equals_connected_components(case):
     # the closed-manifold fast path (cycles of the corner permutation) against the general corner graph
-    from meshparam import validation as val
+    from meshparam.surface import validation as val
 
     if case == "welded_tetrahedra":
         V1, F1 = tetrahedron()

@@ -1,18 +1,18 @@
 """The preconditioned L-BFGS of the ball map and its barrier energy."""
 import numpy as np
 import pytest
-
-from meshparam.bijectivity import folded_faces
-from meshparam.maps.ball import normalize_solid
-from meshparam.maps.volume_lbfgs import BarrierVolumeEnergy, preconditioned_lbfgs, refine_ball_lbfgs
-from meshparam.solvers import DirichletSolver
-from meshparam.tetbijectivity import inverted_tets
-from meshparam.tetlaplacian import TetLaplacianPattern, tet_cotangent_edge_weights, tet_volumes
-from meshparam.tetvalidation import boundary_faces
-from meshparam.geometry import face_areas
-from meshparam.threads import parallel_blas, serial_blas
-
 from tetmeshes import ball_grid
+
+from meshparam.geometry import face_areas
+from meshparam.linalg.solvers import DirichletSolver
+from meshparam.linalg.threads import parallel_blas, serial_blas
+from meshparam.maps.ball import normalize_solid
+from meshparam.maps.lbfgs import preconditioned_lbfgs
+from meshparam.maps.volume_lbfgs import BarrierVolumeEnergy, refine_ball_lbfgs
+from meshparam.solid.bijectivity import inverted_tets
+from meshparam.solid.laplacian import TetLaplacianPattern, tet_cotangent_edge_weights, tet_volumes
+from meshparam.solid.validation import boundary_faces
+from meshparam.surface.bijectivity import folded_faces
 
 
 def _setup(k=4):
@@ -199,7 +199,7 @@ def test_refinement_lowers_the_energy_keeps_the_map_bijective_and_the_boundary_o
 
 
 def test_star_phase_lowers_the_total_volume_distortion():
-    from meshparam.tetbijectivity import tet_volume_metrics
+    from meshparam.solid.bijectivity import tet_volume_metrics
 
     Vn, T, Fb, boundary, vol, area = _setup()
     U = _squeezed(Vn, boundary)
@@ -239,7 +239,8 @@ def test_blas_thread_limits_nest_and_restore():
 
 
 def test_local_damping_keeps_the_map_bijective_and_the_rest_of_the_step():
-    from meshparam.maps.volume_lbfgs import _local_damping, retract
+    from meshparam.maps.lbfgs import retract
+    from meshparam.maps.volume_lbfgs import _local_damping
 
     Vn, T, Fb, boundary, vol, area = _setup()
     U = _squeezed(Vn, boundary)
@@ -259,7 +260,7 @@ def test_local_damping_keeps_the_map_bijective_and_the_rest_of_the_step():
 
 
 def test_distortion_is_that_of_the_metrics_and_keep_best_returns_the_lowest():
-    from meshparam.tetbijectivity import tet_volume_metrics
+    from meshparam.solid.bijectivity import tet_volume_metrics
 
     Vn, T, Fb, boundary, vol, area = _setup()
     U = _squeezed(Vn, boundary)
@@ -282,7 +283,7 @@ def test_distortion_is_that_of_the_metrics_and_keep_best_returns_the_lowest():
 
 def test_star_phase_falls_back_to_the_log_form_where_it_stalls(monkeypatch):
     import meshparam.maps.volume_lbfgs as vl
-    from meshparam.tetbijectivity import tet_volume_metrics
+    from meshparam.solid.bijectivity import tet_volume_metrics
 
     Vn, T, Fb, boundary, vol, area = _setup()
     U = _squeezed(Vn, boundary)

@@ -1,16 +1,15 @@
-"""A solid's fields on a grid of the unit ball and back (meshparam.volume_resample, ``resample-volume``)."""
+"""A solid's fields on a grid of the unit ball and back (meshparam.solid.resample, ``resample-volume``)."""
 from __future__ import annotations
 
 import json
 
 import numpy as np
 import pytest
+from tetmeshes import ball_grid
 
 from meshparam.cli import main
-from meshparam.tetio import write_tet_mesh
-from meshparam.volume_resample import BallLocator, ball_grid_points, field_on_grid, grid_to_solid
-
-from tetmeshes import ball_grid
+from meshparam.solid.io import write_tet_mesh
+from meshparam.solid.resample import BallLocator, ball_grid_points, field_on_grid, grid_to_solid
 
 AXES = np.array([1.0, 1.5, 0.7])
 C = np.array([0.3, -1.0, 2.0])
@@ -130,7 +129,7 @@ def test_cli_reads_a_nifti_image_as_its_npz_twin(solid, tmp_path):
 
 def test_the_solids_coordinates_on_the_grid_are_its_affine_image(solid):
     from meshparam.errors import MeshParamError
-    from meshparam.volume_resample import solid_on_ball_grid
+    from meshparam.solid.resample import solid_on_ball_grid
 
     V, T, U = solid  # the solid is the ball scaled by AXES: its coordinates on the grid are the cells' own
     grid, inside, error = solid_on_ball_grid(V, T, U, 10)

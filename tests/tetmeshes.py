@@ -8,13 +8,12 @@ from itertools import permutations, product
 
 import numpy as np
 import pytest
-
 from conftest import TET_MESHES  # noqa: E402 - the one place the shared folder is resolved
 
 
 def shared_tet(name: str):
     """(V, T) of a shared tet mesh, or skip when the shared folder is missing."""
-    from meshparam.tetio import read_tet_mesh
+    from meshparam.solid.io import read_tet_mesh
 
     path = TET_MESHES / name
     if not path.exists():

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import MeshParamError
-from ..tetlaplacian import tet_volumes
+from ..solid.laplacian import tet_volumes
 
 __all__ = ["uniform_ball_mesh"]
 

@@ -24,22 +24,22 @@ def mapped_solid(V, T, U=None, *, name: str = "mesh", method: str = "refined", s
                  backend: str = "auto", validate: bool = True) -> MappedSolid:
     """Validate a solid, compute its ball map if ``U`` is None, and check that the map is bijective.
 
-    ``validate=False`` skips :func:`meshparam.tetvalidation.validate_tet_mesh` for a caller that has
+    ``validate=False`` skips :func:`meshparam.solid.validation.validate_tet_mesh` for a caller that has
     run it already: ``T`` must then be its positively oriented tets (``info.T``).
 
     Raises
     ------
     MeshValidationError
-        The solid is not a valid input of VSEM (see :func:`meshparam.tetvalidation.validate_tet_mesh`),
+        The solid is not a valid input of VSEM (see :func:`meshparam.solid.validation.validate_tet_mesh`),
         ``U`` has the wrong shape or non-finite values (``map_shape``, ``map_non_finite``), or the
         map inverts tets (``map_not_bijective``, with the count): cutting an inverted image would
         give overlapping parts.
     """
     import time
 
-    from ..tetbijectivity import inverted_tet_mask
-    from ..tetlaplacian import tet_volumes
-    from ..tetvalidation import validate_tet_mesh
+    from ..solid.bijectivity import inverted_tet_mask
+    from ..solid.laplacian import tet_volumes
+    from ..solid.validation import validate_tet_mesh
 
     V = np.asarray(V, dtype=np.float64)
     if validate:

@@ -27,8 +27,8 @@ from itertools import combinations
 
 import numpy as np
 
-from ..tetlaplacian import tet_volumes
-from ..tetvalidation import TET_FACES, boundary_faces
+from ..solid.laplacian import tet_volumes
+from ..solid.validation import TET_FACES, boundary_faces
 
 __all__ = ["LevelCutMesh", "volume_fraction_above"]
 

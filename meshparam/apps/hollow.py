@@ -7,7 +7,7 @@ import numpy as np
 
 from ..errors import ParameterError
 from ..params import check_options
-from ..tetvalidation import boundary_faces, face_adjacent_tets
+from ..solid.validation import boundary_faces, face_adjacent_tets
 from .common import mapped_solid
 from .cutting import LevelCutMesh
 

@@ -27,8 +27,8 @@ _CELL_SCALE = 0.5
 #: needle-shaped tets would otherwise fill millions of cells) and as many cells per tet.
 _ENTRIES_PER_TET = 40
 _CELLS_PER_TET = 8
-#: (point, candidate) pairs examined at once: small enough for the temporaries to stay in cache
-#: (measured: 2^16 beats 2^14 and 2^18, and 2^20 by a third).
+#: (point, candidate) pairs examined at once: small enough for the temporaries to stay in cache (docs/decisions.md
+#: D14).
 _PAIR_CHUNK = 1 << 16
 #: A tet with ``|det| <= _DEGENERATE * (bounding-box edge)^3`` has no barycentric frame: skipped.
 _DEGENERATE = 1e-14

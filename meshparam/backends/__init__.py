@@ -12,7 +12,7 @@ Examples
 --------
 >>> import numpy as np
 >>> from meshparam.backends import get_backend
->>> from meshparam.laplacian import LaplacianPattern
+>>> from meshparam.surface.laplacian import LaplacianPattern
 >>> V = np.array([[0., 0, 0], [1, 0, 0], [0, 1, 0]]); F = np.array([[0, 1, 2]])
 >>> pattern = LaplacianPattern(F, 3)
 >>> backend = get_backend("numpy")
@@ -37,13 +37,9 @@ log = logging.getLogger(__name__)
 #: Environment variable that replaces ``"auto"`` (the default) by ``"numpy"``, ``"opencl"`` or ``"auto"``.
 BACKEND_ENV = "MESHPARAM_BACKEND"
 
-#: ``"auto"`` uses OpenCL only for meshes with at least this many elements (faces or tets), when the
-#: caller says how many. Measured with benchmarks/bench_kernels.py on the 2-core machine (PoCL 3.0):
-#: one stretch-Laplacian step (weights + assembly) costs NumPy ~0.65 us per element and OpenCL
-#: ~0.1 us, and OpenCL is already faster at a few hundred elements; but a process pays ~0.13 s
-#: to start it (import, context, build from PoCL's on-disk cache, first launches), ~1 s on a machine
-#: whose cache is empty. At 50K elements a 5-10 step map saves 0.15-0.3 s, more than the warm
-#: start; below that either way costs well under 0.1 s.
+#: ``"auto"`` uses OpenCL only for meshes with at least this many elements (faces or tets), when the caller says how
+#: many: the kernels are faster per element, but starting OpenCL costs a process more than they save on smaller
+#: meshes (docs/decisions.md D14).
 AUTO_MIN_ELEMENTS = 50_000
 
 _NAMES = ("auto", "opencl", "numpy")

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import MeshParamError
-from ..laplacian import COT_CLAMP
+from ..surface.laplacian import COT_CLAMP
 from .gather import pattern_info
 
 __all__ = ["Backend", "as_points", "check_elements", "check_pattern", "check_weights"]
@@ -67,8 +67,8 @@ class Backend:
     computes (see :mod:`meshparam.backends.numpy_backend`); the ``*_laplacian_data`` methods return
     the CSC data array, ready for ``pattern.matrix(data)``.
 
-    ``pattern`` is a :class:`meshparam.laplacian.LaplacianPattern` (surface) or
-    :class:`meshparam.tetlaplacian.TetLaplacianPattern` (tets) of the same connectivity; its gather
+    ``pattern`` is a :class:`meshparam.surface.laplacian.LaplacianPattern` (surface) or
+    :class:`meshparam.solid.laplacian.TetLaplacianPattern` (tets) of the same connectivity; its gather
     lists are built once per pattern object and cached (:func:`meshparam.backends.gather.prepare_pattern`).
     """
 
@@ -110,7 +110,7 @@ class Backend:
         """Stretch factors ``sigma = |tau| / |f(tau)|`` (4.16), (k,); ``inf`` for a flat image.
 
         With ``normalize`` (the default) both volumes are divided by their totals, as
-        :func:`meshparam.tetbijectivity.tet_volume_metrics` does.
+        :func:`meshparam.solid.bijectivity.tet_volume_metrics` does.
         """
         raise NotImplementedError
 

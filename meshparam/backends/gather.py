@@ -9,9 +9,9 @@ result equals ``pattern.assemble_data`` to rounding (bitwise for the surface pat
 A :class:`PreparedPattern` is the chain of stages of one pattern, built once on the host and cached
 per pattern object (:func:`prepare_pattern`):
 
-- :class:`meshparam.laplacian.LaplacianPattern`: one stage, the ``3 m`` corner weights (face-major,
+- :class:`meshparam.surface.laplacian.LaplacianPattern`: one stage, the ``3 m`` corner weights (face-major,
   as the kernels write them) to the ``nnz`` data entries, from the pattern's ``_scatter``/``_sign``.
-- :class:`meshparam.tetlaplacian.TetLaplacianPattern`: two stages, the ``6 k`` tet edge weights to
+- :class:`meshparam.solid.laplacian.TetLaplacianPattern`: two stages, the ``6 k`` tet edge weights to
   the unique edges (``edge_of``), then the edge sums to the data entries (``-w`` at ``edge_pos``,
   the incident sums at ``diag_pos``), as ``TetLaplacianPattern.assemble_data`` does.
 """
@@ -23,8 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from ..laplacian import LaplacianPattern
-from ..tetlaplacian import TetLaplacianPattern
+from ..solid.laplacian import TetLaplacianPattern
+from ..surface.laplacian import LaplacianPattern
 
 __all__ = ["GatherStage", "PreparedPattern", "gather_stage", "pattern_info", "prepare_pattern"]
 

@@ -9,12 +9,12 @@ they are exactly the library's numbers; the parity tests compare each kernel wit
 twin / kernel                  equal to
 =============================  =================================================================
 ``face_areas``                 :func:`meshparam.geometry.face_areas`
-``face_cotangent_weights``     :func:`meshparam.laplacian.cotangent_corner_weights` (any clamp)
-``face_stretch_weights``       :func:`meshparam.laplacian.stretch_corner_weights` (any clamp)
-``tet_volumes``                :func:`meshparam.tetlaplacian.tet_volumes`
-``tet_cotangent_edge_weights`` :func:`meshparam.tetlaplacian.tet_cotangent_edge_weights`
-``tet_stretch_edge_weights``   :func:`meshparam.tetlaplacian.tet_stretch_edge_weights`
-``tet_stretch_factors``        the ``sigma`` of :func:`meshparam.tetbijectivity.tet_volume_metrics`
+``face_cotangent_weights``     :func:`meshparam.surface.laplacian.cotangent_corner_weights` (any clamp)
+``face_stretch_weights``       :func:`meshparam.surface.laplacian.stretch_corner_weights` (any clamp)
+``tet_volumes``                :func:`meshparam.solid.laplacian.tet_volumes`
+``tet_cotangent_edge_weights`` :func:`meshparam.solid.laplacian.tet_cotangent_edge_weights`
+``tet_stretch_edge_weights``   :func:`meshparam.solid.laplacian.tet_stretch_edge_weights`
+``tet_stretch_factors``        the ``sigma`` of :func:`meshparam.solid.bijectivity.tet_volume_metrics`
 ``gather_signed_sums``         ``np.bincount`` of the pattern's ``assemble_data``
 =============================  =================================================================
 """
@@ -22,8 +22,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import geometry, laplacian, tetlaplacian
-from ..laplacian import COT_CLAMP
+from .. import geometry
+from ..solid import laplacian as tetlaplacian
+from ..surface import laplacian
+from ..surface.laplacian import COT_CLAMP
 from .base import Backend, as_points, check_elements, check_weights
 from .gather import prepare_pattern
 
@@ -62,7 +64,7 @@ def face_cotangent_weights(m, V, F, clamp, W=None):
 def face_stretch_weights(m, V, F, U, clamp, W=None):
     """Image cotangent weights over ``sigma = |t| / max(|f(t)|, 1e-300)``, shape (m, 3).
 
-    The same arithmetic as :func:`meshparam.laplacian.stretch_corner_weights`, with the guard's
+    The same arithmetic as :func:`meshparam.surface.laplacian.stretch_corner_weights`, with the guard's
     ``clamp`` as an argument. ``U`` is (n, 3).
     """
     W = _out(W, (m, 3))

@@ -23,7 +23,7 @@ import weakref
 import numpy as np
 
 from ..errors import BackendUnavailableError
-from ..laplacian import COT_CLAMP
+from ..surface.laplacian import COT_CLAMP
 from .base import Backend, as_points, check_elements, check_pattern, check_weights
 from .gather import prepare_pattern
 from .programs import KERNEL_FILES, build_program, kernel_source

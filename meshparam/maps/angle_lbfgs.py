@@ -18,13 +18,12 @@ face's term). It stops on measured progress (:data:`PROGRESS_GAIN` over :data:`P
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse as sp
 
 from ..geometry import cross_columns, face_areas
-from ..laplacian import cotangents
 from ..progress import advance
+from ..surface.laplacian import cotangents
 from .area_lbfgs import _faces, _laplacian, _Preconditioner, corner_incidence
-from .volume_lbfgs import preconditioned_lbfgs
+from .lbfgs import preconditioned_lbfgs
 
 __all__ = ["mips_energy", "refine_conformal_lbfgs"]
 

@@ -22,8 +22,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from ..progress import advance
 from ..geometry import corner_edges, cross_columns, dot_columns, element_columns
+from ..progress import advance
 
 __all__ = ["refine_area_lbfgs", "ratio_energy"]
 

@@ -21,12 +21,11 @@ import logging
 import numpy as np
 import scipy.sparse as sp
 
-from ..bijectivity import face_dets, folded_faces
 from ..geometry import corner_edges, cross_columns, dot_columns, element_columns, face_areas
-from ..laplacian import LaplacianPattern, cotangent_corner_weights
-from ..solvers import SolverName
-from .gauss_newton import (CLIP_START, BlockSystem, damp_until_valid, descend, element_gradient,
-                           vertex_element_incidence)
+from ..linalg.solvers import SolverName
+from ..surface.bijectivity import face_dets, folded_faces
+from ..surface.laplacian import LaplacianPattern, cotangent_corner_weights
+from .gauss_newton import CLIP_START, BlockSystem, damp_until_valid, descend, element_gradient, vertex_element_incidence
 
 log = logging.getLogger(__name__)
 

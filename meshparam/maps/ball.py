@@ -1,26 +1,40 @@
-"""VSEM: volume-preserving map of a tetrahedral mesh onto the unit ball (Alg. 4.4)."""
+"""VSEM: volume-preserving map of a tetrahedral mesh onto the unit ball (Alg. 4.4).
+
+:func:`ball_volume_preserving_map` runs these stages, each a function of its own:
+
+1. :func:`prepare_solid`: validate and orient, find the boundary, normalise (steps 1-2);
+2. :func:`boundary_map`: the boundary's equiareal sphere map (SEM, step 3);
+3. the initial map: :func:`cap_tets` (tets with four boundary corners made positive on the sphere),
+   :func:`harmonic_map` (step 4) and :func:`stretch_iterations`, the iteration (4.20) (steps 5-12);
+4. :func:`refine`, every method's but the paper's: the untangling (:func:`untangle`,
+   :func:`barrier_descent`), the refinement (:func:`gauss_newton`) and the polish (:func:`lbfgs_polish`).
+"""
 from __future__ import annotations
 
 import logging
 import time
+from contextlib import contextmanager, nullcontext
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
 
-from ..bijectivity import folded_faces
-from ..geometry import face_areas
 from ..errors import MeshValidationError
-from ..amg import RTOL as AMG_RTOL, AMGDirichletSolver, amg_available
+from ..geometry import face_areas
+from ..linalg.amg import RTOL as AMG_RTOL
+from ..linalg.amg import AMGDirichletSolver, amg_available
+from ..linalg.solvers import DirichletSolver, SolverName
 from ..params import check_options
 from ..progress import advance, stage
-from ..solvers import DirichletSolver, SolverName
-from ..tetbijectivity import inverted_tet_mask, tet_volume_metrics
-from ..tetlaplacian import TetLaplacianPattern, tet_volumes
+from ..solid.bijectivity import inverted_tet_mask, tet_volume_metrics
+from ..solid.laplacian import TetLaplacianPattern, tet_volumes
+from ..surface.bijectivity import folded_faces
 from .common import check_ball_image, check_finite, pick_backend
 from .equiareal import spherical_area_preserving_map_result
 from .result import MapResult, public_maps
 from .untangle import polish_ball_map, untangle_ball_map, untangle_cap_tets
-from .volume_lbfgs import SHIFT as METRIC_SHIFT, refine_ball_lbfgs
+from .volume_lbfgs import SHIFT as METRIC_SHIFT
+from .volume_lbfgs import refine_ball_lbfgs
 from .volume_newton import refine_volume
 
 log = logging.getLogger(__name__)
@@ -31,45 +45,31 @@ log = logging.getLogger(__name__)
 #: changing the map only where the cotangent weights say nothing.
 GRAPH_REGULARIZATION = 1e-6
 
-#: The refinement stops once a Gauss-Newton step gains less than this share of the energy. Measured
-#: on the 105K-tet deformed cube: steps 1-4 take D from 0.038 to 0.0038, the next six (1.5 s each)
-#: only to 0.0027.
+#: The refinement stops once a Gauss-Newton step gains less than this share of the energy (docs/decisions.md D14).
 GN_REL_TOLERANCE = 0.1
 
-#: Above this many vertices ``"newton"``'s 3n x 3n Gauss-Newton factorization outgrows the memory target
-#: (measured: 0.8 GB at 19.7K vertices, 1.45 GB and 33 s at 32.8K, growing like n^(4/3) in memory), and
-#: above :data:`LBFGS_LARGE_VERTICES` the L-BFGS of ``"refined"`` and ``"fast"`` outgrows the time target
-#: (a 384K-tet cube, 68.9K vertices: 15-23 s; at 1M tets, 175K vertices, it also stalls against its barrier:
-#: D = 0.032 after 40 iterations from the harmonic map). Above them every method but the paper's runs
-#: :data:`LARGE_ITERATIONS` line-searched iterations of (4.20) and the untangling (``"refined"``: fewer, and
-#: a few star iterations, :data:`LARGE_STAR_ITERATIONS`), and ``solver="auto"``
-#: solves them with AMG-preconditioned CG (:mod:`meshparam.amg`, pyamg) instead of a Cholesky factor that
-#: would need 2.6 GB at 1M tets.
+#: Above this many vertices ``"newton"``'s 3n x 3n Gauss-Newton factorization outgrows the memory target, and above
+#: :data:`LBFGS_LARGE_VERTICES` the L-BFGS of ``"refined"`` and ``"fast"`` the time target. Above them every method
+#: but the paper's runs :data:`LARGE_ITERATIONS` line-searched iterations of (4.20) and the untangling
+#: (``"refined"``: fewer, then :data:`LARGE_STAR_ITERATIONS` star iterations), and ``solver="auto"`` solves them
+#: with AMG-preconditioned CG (:mod:`meshparam.linalg.amg`), not a Cholesky factor (docs/decisions.md D14).
 LARGE_VERTICES = 40_000
 LBFGS_LARGE_VERTICES = 80_000
 LARGE_ITERATIONS = 10
-#: ``"refined"`` above :data:`LBFGS_LARGE_VERTICES`: fewer iterations of (4.20), then this many L-BFGS
-#: iterations of the vertex-star phase alone (AMG metric). Measured on the 1M-tet cube: 10 iterations of
-#: (4.20) D 0.0072 in 22 s (the paper's own); 7 + 10 star iterations 0.0034 in 23 s (the star phase 7-8 s);
-#: fewer iterations of (4.20) leave a worse start (in the ratio form and the source's metric: from 5 or 3 of them
-#: the star phase needed 14-16 iterations to reach 0.0053, from 7 it reached 0.0025 in 10).
+#: ``"refined"`` above :data:`LBFGS_LARGE_VERTICES`: this many iterations of (4.20), then
+#: :data:`LARGE_STAR_ITERATIONS` L-BFGS iterations of the vertex-star phase alone (docs/decisions.md D14).
 LARGE_REFINED_ITERATIONS = 7
 LARGE_STAR_ITERATIONS = 10
-#: ... where the star phase runs in the metric of the stretch Laplacian (4.17) of the last iterate of (4.20)
-#: (one AMG V-cycle), not the source's: the 1M-tet cube D 0.0034 after 10 star iterations against 0.0036-0.0037
-#: (the source's metric; both plateau there), the SD of (6.2) 0.07 against 0.11; and the CG of those iterations
-#: stops at this relative residual (:data:`meshparam.amg.RTOL` elsewhere): the 7 iterations 7.8-8.2 s against
-#: 10.6-11.5 s at 1e-4, the same D (at 1e-3 they stop early, D 0.0057).
+#: ... that phase in the metric of the stretch Laplacian (4.17) of the last iterate of (4.20) (one AMG V-cycle), its
+#: CG stopped at this relative residual (:data:`meshparam.linalg.amg.RTOL` elsewhere; docs/decisions.md D14).
 LARGE_STAR_RTOL = 3e-4
-#: Above this many vertices (and up to :data:`LBFGS_LARGE_VERTICES`) ``solver="auto"`` gives the L-BFGS
-#: methods AMG for the harmonic map and one AMG V-cycle as the L-BFGS metric: on the 105K-tet cube (19.7K
-#: vertices) 2.06-2.12 s and D 0.0038-0.0039 against 2.75-2.89 s and D 0.0041 with the Cholesky factor; on
-#: solids of 2-6K vertices the factor is as good and up to 2.8 s faster.
+#: Above this many vertices (up to :data:`LBFGS_LARGE_VERTICES`) ``solver="auto"`` gives the L-BFGS methods AMG for
+#: the harmonic map and one AMG V-cycle as their metric; below it a Cholesky factor is as good and faster
+#: (docs/decisions.md D14).
 AMG_METRIC_VERTICES = 15_000
 
-#: L-BFGS iterations of the refined and the fast method, as (least, most, work): see
-#: :func:`lbfgs_iteration_cap`. Measured on the 105K-tet deformed cube from the harmonic map (D = 0.171):
-#: 15 iterations D = 0.0168, 40 iterations 0.0075 (33-45 ms an iteration on 2 cores); Alg. 4.4 reaches 0.0198.
+#: L-BFGS iterations of the refined and the fast method, as (least, most, work): see :func:`lbfgs_iteration_cap`
+#: (docs/decisions.md D14).
 LBFGS_ITERATIONS = (40, 400, 4.2e6)
 FAST_ITERATIONS = (15, 100, 1.0e6)
 #: Gauss-Newton steps of the boundary's equiareal map under the L-BFGS methods, which let the boundary
@@ -77,21 +77,16 @@ FAST_ITERATIONS = (15, 100, 1.0e6)
 BOUNDARY_GN_ITERATIONS = 3
 #: A tangle is wide when its untangling had to free more than this share of the vertices.
 WIDE_TANGLE_SHARE = 0.1
-#: After an untangling (of the interior or of the cap tets) ``"refined"``'s L-BFGS phases may run up to this
-#: many times their iterations while their energy keeps falling
-#: (:data:`meshparam.maps.volume_lbfgs.PROGRESS_GAIN`; docs/decisions.md D8): the untangled map is a rough
-#: start (cheburashka_13k_tet: D 0.067 with 3x, 0.0225 with 6x).
+#: After an untangling (of the interior or of the cap tets) ``"refined"``'s L-BFGS phases may run up to this many
+#: times their iterations while their energy keeps falling (:data:`meshparam.maps.volume_lbfgs.PROGRESS_GAIN`): the
+#: untangled map is a rough start (docs/decisions.md D8, D14).
 EXTEND_ITERATIONS = 6
-#: ... and this many after the Gauss-Newton steps that follow an untangling made the large moves
-#: (docs/decisions.md D11: body_gca90_20k_tet D 0.017 with 1x, 0.008 with 2x, 0.0027 with 6x in 2x the time).
+#: ... and this many after Gauss-Newton steps that followed an untangling made the large moves (docs/decisions.md
+#: D11).
 EXTEND_AFTER_GN = 2
-#: Where the untangling freed more than this share of the vertices, the barrier descent runs before the
-#: L-BFGS (as where nearly every vertex is on the boundary), and the L-BFGS damps its steps locally at the
-#: tets they would invert instead of only halving them (not where nearly every vertex is on the boundary:
-#: the octopus, D 0.24 without, 0.27 with). fTetWild's solid of brain_25k (93 % freed): D 0.214 with
-#: neither, 0.154 with the descent, 0.086 with the damping, 0.084 with both (Alg. 4.4: 0.233); knight_1k
-#: (100 %): 0.233, 0.031, -, 0.028 (Alg. 4.4: 0.444). On bunny, spot and david (10-31 % freed) the damping
-#: gained nothing for 1-3 s more.
+#: Where the untangling freed more than this share of the vertices, the barrier descent runs before the L-BFGS (as
+#: where nearly every vertex is on the boundary), and the L-BFGS damps its steps locally at the tets they would
+#: invert instead of only halving them (not where nearly every vertex is on the boundary; docs/decisions.md D14).
 VERY_WIDE_TANGLE_SHARE = 0.5
 #: Range of the per-tet scale ``1 / rho`` of the L-BFGS metric (:func:`_curvature_metric`).
 CURVATURE_CLIP = (0.01, 1e4)
@@ -105,7 +100,7 @@ def lbfgs_iteration_cap(method: str, n_tets: int) -> int:
 
     ``(least, most, work)`` of :data:`LBFGS_ITERATIONS` / :data:`FAST_ITERATIONS`: ``work / n_tets``
     iterations clipped to ``[least, most]``, i.e. about the same time on every solid up to 100K tets
-    and more iterations where they are cheap (the 10K-tet cube: D = 0.0203 after 40, 0.0063 after 200).
+    and more iterations where they are cheap (docs/decisions.md D14).
     """
     least, most, work = LBFGS_ITERATIONS if method == "refined" else FAST_ITERATIONS
     return int(min(most, max(least, work / max(n_tets, 1))))
@@ -209,7 +204,7 @@ def _ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "new
     solver, backend, validate, name
         As in :func:`meshparam.spherical_conformal_map`; ``backend`` also serves the boundary map.
         ``solver`` may also be ``"amg"``: the volume solves by AMG-preconditioned conjugate
-        gradients (:mod:`meshparam.amg`) and an AMG V-cycle as the L-BFGS metric, which ``"auto"``
+        gradients (:mod:`meshparam.linalg.amg`) and an AMG V-cycle as the L-BFGS metric, which ``"auto"``
         picks above :data:`AMG_METRIC_VERTICES` vertices for ``"refined"`` and ``"fast"`` and above
         :data:`LARGE_VERTICES` for the others.
 
@@ -227,109 +222,241 @@ def _ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "new
     volume. Inverted tets (App. B.3) are counted in ``metrics["inverted_tets"]``.
     """
     check_options("ball_volume_preserving_map", locals())
-    from ..tetvalidation import boundary_faces, validate_tet_mesh
-
     if method not in ("paper", "refined", "fast", "newton"):
         raise ValueError(f"method must be 'refined', 'fast', 'newton' or 'paper', got {method!r}")
     t0 = time.perf_counter()
-    V = np.asarray(V, dtype=np.float64)
-    T = np.asarray(T)
-    if validate:
-        info = validate_tet_mesh(V, T, name=name)
-        T_work = np.asarray(info.T, dtype=np.int64)
-        Fb = info.boundary_faces
-    else:
-        T_work = np.asarray(T, dtype=np.int64)
-        if (tet_volumes(V, T_work) < 0).all():
-            T_work = T_work[:, [0, 1, 3, 2]]
-        Fb = boundary_faces(T_work)
-    n = V.shape[0]
-    large_limit = LBFGS_LARGE_VERTICES if method in ("refined", "fast") else LARGE_VERTICES
-    large = n > large_limit
-    lbfgs = method in ("refined", "fast") and not large
-    Vn = normalize_solid(V, T_work)
-    vs = np.abs(tet_volumes(Vn, T_work))
-    timings = {"prepare": time.perf_counter() - t0}
-
-    # boundary: its equiareal sphere map (Alg. 4.4, step 3)
-    t = time.perf_counter()
-    bverts, Fb_local = np.unique(Fb, return_inverse=True)
-    Fb_local = Fb_local.reshape(-1, 3)
-    if bverts.size == n:
-        raise MeshValidationError(name, "no_interior_vertices", "every vertex is on the boundary")
-    # nearly every vertex on the boundary (octopus_low_tet: 8 of 452 inside): the tets' volumes are the
-    # boundary map's; the untangling's barrier descent is needed, its local damping is not
-    boundary_bound = n - bverts.size < 0.05 * n
-    # the L-BFGS lets the boundary glide afterwards: a rougher boundary map serves wherever vertices are
-    # inside, not where the boundary map sets nearly every tet (octopus_low_tet: 3 steps leave 103
-    # inverted tets whose untangling takes 16 s); 3 steps on cat_16k_tet (80 % on the boundary): the boundary
-    # map 3.9 s -> 2.5 s, D 0.0057 -> 0.0052 (docs/decisions.md D11)
-    boundary_kw = {"max_iterations": BOUNDARY_GN_ITERATIONS} if (
-        method in ("refined", "fast") and boundary_method == "refined" and not boundary_bound) else {}
-    # without the SEM's barrier L-BFGS stage: its boundaries raised D on every corpus solid (slug 0.0055 ->
-    # 0.087, cat 0.0031 -> 0.0093) and left the octopus more tets inverted (docs/decisions.md D10)
-    with stage("boundary map (SEM)"):
-        sphere = spherical_area_preserving_map_result(Vn[bverts], Fb_local, method=boundary_method, **boundary_kw,
-                                               descent=False,
-                                               solver="auto" if solver == "amg" else solver,
-                                               backend=backend, validate=False, name=f"{name} (boundary)")
-    timings["boundary_map"] = time.perf_counter() - t
-    fixed = np.zeros(n, dtype=bool)
-    fixed[bverts] = True
-    X = np.zeros((n, 3))
-    X[bverts] = sphere.U
+    solid = prepare_solid(V, T, validate=validate, name=name)
+    plan = _plan(method, solid.n, max_iterations)
+    sphere, X = boundary_map(solid, plan, boundary_method=boundary_method, solver=solver, backend=backend)
     caps = None
     if method != "paper":
-        # each tet's and boundary face's share of the ball's volume, by source volume and area
-        vol_share = vs * (4.0 * np.pi / 3.0 / vs.sum())
-        share = face_areas(Vn, Fb)
-        face_share = share * (4.0 * np.pi / 3.0 / share.sum())
-        # tets with four boundary corners take their volume from the boundary map alone: made positive
-        # on the sphere before the interior is placed (docs/decisions.md D8)
-        t = time.perf_counter()
-        with stage("cap tets made positive"):
-            X, caps = untangle_cap_tets(X, T_work, fixed, Fb, vol_share, face_share)
-        timings["cap_tets"] = time.perf_counter() - t
+        X, caps = cap_tets(solid, X)
+    be = pick_backend(backend, len(solid.T) * (1 + plan.iterations))
+    dsolver = _volume_solver(solid, plan, solver)
+    g = harmonic_map(solid, X, be, dsolver)
+    history = [scaled_stretch_energy(solid.vol, solid.T, g)]
+    g = stretch_iterations(solid, g, plan, be, dsolver, tolerance=tolerance, history=history)
+    steps = {"gauss_newton_iterations": 0, "untangling": None, "lbfgs": None}
+    if method != "paper":
+        g, steps = refine(solid, g, plan, caps=caps, be=be, dsolver=dsolver, history=history,
+                          gn_iterations=gn_iterations, lbfgs_iterations=lbfgs_iterations,
+                          solver="auto" if solver == "amg" else solver)
+    check_ball_image(g, solid.T, f"{name}: ball map")
+    solid.timings["total"] = time.perf_counter() - t0
+    if not return_result:
+        return g
+    metrics = tet_volume_metrics(solid.V, solid.T, g, boundary_faces=solid.Fb)
+    metrics["boundary_folded_faces"] = int(folded_faces(g, solid.Fb).size)
+    n_gn = steps["gauss_newton_iterations"]
+    return MapResult(U=g, method=f"ball-{method}", energy_history=history, iterations=len(history) - 1,
+                     timings=solid.timings, metrics=metrics,
+                     info={"boundary": sphere.report(), "n_boundary_vertices": int(solid.boundary.size),
+                           "gauss_newton_iterations": n_gn, "backend": be.describe(),
+                           "untangling": steps["untangling"], "cap_tets": caps,
+                           "factorizations": dsolver.factorizations, "volume_solver": type(dsolver).__name__,
+                           "lbfgs": steps["lbfgs"],
+                           "gauss_newton": ("skipped (large)" if plan.large else
+                                            f"{n_gn} steps after the untangling" if method == "refined" and n_gn else
+                                            f"not used ({method})" if method in ("refined", "fast") else None)})
 
-    # harmonic extension (step 4)
-    t = time.perf_counter()
+
+# --------------------------------------------------------------------------------------------------
+# the stages, in the order the map runs them
+# --------------------------------------------------------------------------------------------------
+@dataclass
+class Solid:
+    """A solid prepared for VSEM: what every stage reads (and the seconds each one took).
+
+    Attributes
+    ----------
+    name : str
+    V : (n, 3) float array
+        The input vertices.
+    T : (k, 4) int64 array
+        The tets, positively oriented.
+    Fb : (m, 3) int64 array
+        The boundary faces, outward.
+    Vn : (n, 3) float array
+        ``V`` centred and scaled to the unit ball's volume (:func:`normalize_solid`).
+    vol : (k,) float array
+        The tets' volumes in ``Vn``.
+    boundary : (b,) int array
+        The boundary vertices, ascending; ``fixed`` is their mask.
+    vol_share, face_share : float arrays
+        Each tet's and each boundary face's share of the ball's volume, by source volume and area.
+    pattern : TetLaplacianPattern
+        The sparsity pattern of the volumetric Laplacians; ``graph`` its all-ones Laplacian.
+    timings : dict
+        Seconds per stage.
+    """
+
+    name: str
+    V: np.ndarray
+    T: np.ndarray
+    Fb: np.ndarray
+    Vn: np.ndarray
+    vol: np.ndarray
+    boundary: np.ndarray
+    fixed: np.ndarray
+    vol_share: np.ndarray
+    face_share: np.ndarray
+    pattern: TetLaplacianPattern
+    graph: np.ndarray
+    timings: dict = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return self.V.shape[0]
+
+    @property
+    def boundary_bound(self) -> bool:
+        """Nearly every vertex is on the boundary, so the boundary map sets nearly every tet's volume."""
+        return self.n - self.boundary.size < 0.05 * self.n
+
+
+@dataclass
+class _Plan:
+    """What the method runs on a solid of ``n`` vertices."""
+
+    method: str
+    large: bool  # above the method's size limit: (4.20) and the untangling only (see LARGE_VERTICES)
+    lbfgs: bool  # the L-BFGS polish of "refined" and "fast"
+    large_star: bool  # "refined" above LBFGS_LARGE_VERTICES: its star phase after (4.20)
+    iterations: int  # of (4.20)
+    fixed_iterations: bool  # set by the caller
+
+
+def _plan(method: str, n: int, max_iterations: int | None) -> _Plan:
+    large = n > (LBFGS_LARGE_VERTICES if method in ("refined", "fast") else LARGE_VERTICES)
+    lbfgs = method in ("refined", "fast") and not large
     large_star = method == "refined" and large and LARGE_STAR_ITERATIONS > 0
-    cap = max_iterations if max_iterations is not None else (
+    iterations = max_iterations if max_iterations is not None else (
         10 if method == "paper" else 0 if lbfgs else LARGE_REFINED_ITERATIONS if large_star else
         LARGE_ITERATIONS if large else 3)
-    be = pick_backend(backend, T_work.shape[0] * (1 + cap))
-    pattern = TetLaplacianPattern(T_work, n)
-    graph = pattern.assemble_data(np.ones((T_work.shape[0], 6)))
-    if solver == "amg" or (solver == "auto" and amg_available() and (large or (lbfgs and n > AMG_METRIC_VERTICES))):
-        dsolver = AMGDirichletSolver(pattern, rtol=LARGE_STAR_RTOL if large_star else AMG_RTOL)
-    else:
-        dsolver = DirichletSolver(pattern, solver=solver, ordering="metis" if n > 20_000 else "amd")
-    laplacian = _regularized(pattern, be.tet_laplacian_data(pattern, Vn, T_work), graph)
-    with stage("harmonic map (Alg. 4.4, step 4)"):
-        g = dsolver.solve(laplacian, fixed, X, what="VSEM harmonic map (Alg. 4.4, step 4)")
-    check_finite(g, "VSEM")
-    timings["harmonic"] = time.perf_counter() - t
+    return _Plan(method, large, lbfgs, large_star, iterations, max_iterations is not None)
 
-    # the iteration (4.20)
+
+@contextmanager
+def _timed(solid: Solid, key: str, label: str | None = None, **progress):
+    """Add the block's seconds to ``solid.timings[key]``, shown as the progress stage ``label``."""
     t = time.perf_counter()
-    if lbfgs and max_iterations is None and inverted_tet_mask(g, T_work).any():
-        # the L-BFGS needs a bijective start, and the untangler's map is a rough one: the iterations
-        # (4.20) first (bunny_7k's fTetWild solid: D = 0.0292 with them, 0.26 without; spot_tet and
-        # octopus_low_tet within 0.0002 either way)
-        cap = LARGE_ITERATIONS
-    Eg = scaled_stretch_energy(vs, T_work, g)
-    history = [Eg]
-    with stage("iterations (4.20)", total=cap):
-        for _ in range(cap):
-            data = _regularized(pattern, be.tet_stretch_laplacian_data(pattern, Vn, T_work, g), graph)
-            f = dsolver.solve(data, fixed, g, what="VSEM iteration (4.20)")
-            Ef = scaled_stretch_energy(vs, T_work, f)
-            if method != "paper":
+    try:
+        with stage(label, **progress) if label else nullcontext():
+            yield
+    finally:
+        solid.timings[key] = solid.timings.get(key, 0.0) + time.perf_counter() - t
+
+
+def prepare_solid(V, T, *, validate: bool = True, name: str = "mesh") -> Solid:
+    """Validate (or only orient) the solid, find its boundary and normalise it (Alg. 4.4, steps 1-2).
+
+    Raises :class:`~meshparam.errors.MeshValidationError` for an invalid solid and for one without
+    interior vertices.
+    """
+    from ..solid.validation import boundary_faces, validate_tet_mesh
+
+    t = time.perf_counter()
+    V = np.asarray(V, dtype=np.float64)
+    if validate:
+        info = validate_tet_mesh(V, np.asarray(T), name=name)
+        T = np.asarray(info.T, dtype=np.int64)
+        Fb = info.boundary_faces
+    else:
+        T = np.asarray(T, dtype=np.int64)
+        if (tet_volumes(V, T) < 0).all():
+            T = T[:, [0, 1, 3, 2]]
+        Fb = boundary_faces(T)
+    n = V.shape[0]
+    boundary = np.unique(Fb)
+    if boundary.size == n:
+        raise MeshValidationError(name, "no_interior_vertices", "every vertex is on the boundary")
+    fixed = np.zeros(n, dtype=bool)
+    fixed[boundary] = True
+    Vn = normalize_solid(V, T)
+    vol = np.abs(tet_volumes(Vn, T))
+    areas = face_areas(Vn, Fb)
+    pattern = TetLaplacianPattern(T, n)
+    graph = pattern.assemble_data(np.ones((T.shape[0], 6)))
+    solid = Solid(name, V, T, Fb, Vn, vol, boundary, fixed, vol * (4.0 * np.pi / 3.0 / vol.sum()),
+                  areas * (4.0 * np.pi / 3.0 / areas.sum()), pattern, graph)
+    solid.timings["prepare"] = time.perf_counter() - t
+    return solid
+
+
+def boundary_map(solid: Solid, plan: _Plan, *, boundary_method: str = "refined", solver: str = "auto",
+                 backend: str = "auto"):
+    """The boundary's equiareal sphere map (Alg. 4.4, step 3): ``(its MapResult, X)``.
+
+    ``X`` (n, 3) holds it in the boundary rows and zeros inside. Under the L-BFGS methods the SEM takes
+    :data:`BOUNDARY_GN_ITERATIONS` Gauss-Newton steps, as the boundary glides afterwards (not where the
+    boundary map sets nearly every tet; docs/decisions.md D11), and never its barrier L-BFGS stage (D10).
+    """
+    Fb_local = np.searchsorted(solid.boundary, solid.Fb)
+    options = {"max_iterations": BOUNDARY_GN_ITERATIONS} if (
+        plan.method in ("refined", "fast") and boundary_method == "refined" and not solid.boundary_bound) else {}
+    with _timed(solid, "boundary_map", "boundary map (SEM)"):
+        sphere = spherical_area_preserving_map_result(
+            solid.Vn[solid.boundary], Fb_local, method=boundary_method, **options, descent=False,
+            solver="auto" if solver == "amg" else solver, backend=backend, validate=False,
+            name=f"{solid.name} (boundary)")
+    X = np.zeros((solid.n, 3))
+    X[solid.boundary] = sphere.U
+    return sphere, X
+
+
+def cap_tets(solid: Solid, X: np.ndarray):
+    """Tets with four boundary corners, whose volume the boundary map alone sets, made positive on the
+    sphere before the interior is placed (docs/decisions.md D8): ``(X, info)``."""
+    with _timed(solid, "cap_tets", "cap tets made positive"):
+        return untangle_cap_tets(X, solid.T, solid.fixed, solid.Fb, solid.vol_share, solid.face_share)
+
+
+def _volume_solver(solid: Solid, plan: _Plan, solver: str):
+    """The Dirichlet solver of the volume solves: AMG-preconditioned CG for large solids (and as the
+    L-BFGS metric above :data:`AMG_METRIC_VERTICES`), else a Cholesky factor."""
+    n = solid.n
+    if solver == "amg" or (solver == "auto" and amg_available() and
+                           (plan.large or (plan.lbfgs and n > AMG_METRIC_VERTICES))):
+        return AMGDirichletSolver(solid.pattern, rtol=LARGE_STAR_RTOL if plan.large_star else AMG_RTOL)
+    return DirichletSolver(solid.pattern, solver=solver, ordering="metis" if n > 20_000 else "amd")
+
+
+def harmonic_map(solid: Solid, X: np.ndarray, be, dsolver) -> np.ndarray:
+    """The harmonic extension of the boundary rows of ``X`` (Alg. 4.4, step 4), in the source's
+    cotangent Laplacian (4.12) regularised by :data:`GRAPH_REGULARIZATION`."""
+    with _timed(solid, "harmonic", "harmonic map (Alg. 4.4, step 4)"):
+        laplacian = _regularized(solid.pattern, be.tet_laplacian_data(solid.pattern, solid.Vn, solid.T), solid.graph)
+        g = dsolver.solve(laplacian, solid.fixed, X, what="VSEM harmonic map (Alg. 4.4, step 4)")
+    check_finite(g, "VSEM")
+    return g
+
+
+def stretch_iterations(solid: Solid, g: np.ndarray, plan: _Plan, be, dsolver, *, tolerance: float,
+                       history: list) -> np.ndarray:
+    """The iteration (4.20) from ``g`` until the scaled stretch energy gains at most ``tolerance``.
+
+    Every method but the paper's halves a step until it lowers the energy and stops where none does.
+    Before the L-BFGS, which needs a bijective start, a harmonic map with inverted tets gets
+    :data:`LARGE_ITERATIONS` of them (the untangled map is a rougher start). ``history`` gets each
+    accepted energy.
+    """
+    iterations = plan.iterations
+    if plan.lbfgs and not plan.fixed_iterations and inverted_tet_mask(g, solid.T).any():
+        iterations = LARGE_ITERATIONS
+    vs, T = solid.vol, solid.T
+    Eg = history[-1]
+    with _timed(solid, "vsem", "iterations (4.20)", total=iterations):
+        for _ in range(iterations):
+            data = _regularized(solid.pattern, be.tet_stretch_laplacian_data(solid.pattern, solid.Vn, T, g),
+                                solid.graph)
+            f = dsolver.solve(data, solid.fixed, g, what="VSEM iteration (4.20)")
+            Ef = scaled_stretch_energy(vs, T, f)
+            if plan.method != "paper":
                 lam = 1.0
                 while not (np.isfinite(Ef) and Ef < Eg) and lam > 1e-3:
                     lam *= 0.5
                     f = g + lam * (f - g)
-                    Ef = scaled_stretch_energy(vs, T_work, f)
+                    Ef = scaled_stretch_energy(vs, T, f)
                 if not (np.isfinite(Ef) and Ef < Eg):
                     break
             elif not np.isfinite(Ef):
@@ -341,115 +468,115 @@ def _ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "new
             if delta <= tolerance:
                 break
     check_finite(g, "VSEM")
-    timings["vsem"] = time.perf_counter() - t
-    n_gn = 0
-    untangled = None
-    wide = very_wide = False
-    lbfgs_info = None
-    gn_solver = "auto" if solver == "amg" else solver
-    skip_gn = large or lbfgs
-    if method != "paper":
-        t = time.perf_counter()
-        if large:
-            log.info("%s: %d vertices: refinement skipped (above %d)", name, n, large_limit)
-        if not skip_gn:
-            with stage("Gauss-Newton", total=gn_iterations, unit="step"):
-                g, n_gn = refine_volume(g, T_work, vs, pattern, fixed, boundary_faces=Fb, max_iterations=gn_iterations,
-                                        solver=gn_solver, volume_tolerance=2e-3, rel_tolerance=GN_REL_TOLERANCE,
-                                        history=history)
-        timings["gauss_newton"] = time.perf_counter() - t
-        tangled = bool(inverted_tet_mask(g, T_work).any() or folded_faces(g, Fb).size)
-        if tangled:
-            t = time.perf_counter()
-            with stage("untangling"):
-                g, untangled = untangle_ball_map(g, T_work, fixed, Fb, vol_share, face_share)
-            wide = untangled["freed_vertices"] > WIDE_TANGLE_SHARE * n and not large
-            very_wide = untangled["freed_vertices"] > VERY_WIDE_TANGLE_SHARE * n and not large
-            timings["untangle"] = time.perf_counter() - t
-        rough = tangled or caps["inverted_before"] > 0  # the map comes out of an untangling
-        if (boundary_bound and not large and rough) or (wide and (not lbfgs or very_wide)):
-            # a tangle this wide (limbs with no interior vertex) leaves near-flat tets everywhere, which
-            # stall the damped Gauss-Newton steps: a barrier descent first. The L-BFGS needs it only where
-            # nearly every vertex is on the boundary (octopus_low_tet, 8 of 452 inside: D = 0.38 with it,
-            # 0.77 without; spot_tet, 28 % inside: 0.0100 with it, 0.0096 without), there also after
-            # an untangling of the cap tets alone, or where the tangle was very wide (VERY_WIDE_TANGLE_SHARE)
-            t = time.perf_counter()
-            with stage("barrier descent"):
-                g, polish = polish_ball_map(g, T_work, fixed, Fb, vol_share, face_share,
-                                            iterations=int(min(3000, max(200, 3e6 / len(T_work)))))
-            if untangled is not None:
-                untangled["polish"] = polish
-            timings["polish"] = time.perf_counter() - t
-        if tangled and not skip_gn:
-            t = time.perf_counter()
-            with stage("Gauss-Newton", total=gn_iterations, unit="step"):
-                g, more = refine_volume(g, T_work, vs, pattern, fixed, boundary_faces=Fb,
-                                        max_iterations=gn_iterations, solver=gn_solver, volume_tolerance=2e-3,
-                                        rel_tolerance=GN_REL_TOLERANCE, history=history)
-            n_gn += more
-            timings["gauss_newton"] += time.perf_counter() - t
-        gn_after = method == "refined" and lbfgs and rough and not large
-        if gn_after:
-            # an untangled map is far from volume-preserving in the large (a limb's volume crushed at one end,
-            # swollen in the middle), which the L-BFGS's metric moves only slowly: Gauss-Newton steps of the
-            # tet energy first, stopped on their progress (arm_17k_tet: D 0.193 -> 0.014; docs/decisions.md D11)
-            t = time.perf_counter()
-            with stage("Gauss-Newton", total=gn_iterations, unit="step"):
-                g, more = refine_volume(g, T_work, vs, pattern, fixed, boundary_faces=Fb,
-                                        max_iterations=gn_iterations, solver=gn_solver, volume_tolerance=2e-3,
-                                        rel_tolerance=GN_REL_TOLERANCE)  # its energy is not (4.18): not in history
-            n_gn += more
-            gn_after = more > 0
-            timings["gauss_newton"] += time.perf_counter() - t
-        if lbfgs or large_star:
-            t = time.perf_counter()
-            # the map's own cotangent Laplacian, curvature-weighted (its geometry, not the source's: slug_12k_tet
-            # D 0.029 against 0.082 after 300 iterations, docs/decisions.md D8, D11), or above
-            # LBFGS_LARGE_VERTICES the stretch Laplacian (4.17) of the last iterate of (4.20)
-            if large_star:
-                metric = _regularized(pattern, be.tet_stretch_laplacian_data(pattern, Vn, T_work, g), graph)
-                metric[pattern.diag_pos] *= 1.0 + METRIC_SHIFT
-                precond = dsolver.preconditioner(metric)
-                its = star_its = lbfgs_iterations if lbfgs_iterations is not None else LARGE_STAR_ITERATIONS
-            else:
-                its = lbfgs_iterations if lbfgs_iterations is not None else lbfgs_iteration_cap(method, len(T_work))
-                star_its = int(round(STAR_SHARE * its))
-            extend = ((EXTEND_AFTER_GN if gn_after else EXTEND_ITERATIONS)
-                      if method == "refined" and rough and not large_star and lbfgs_iterations is None else 1)
+    return g
+
+
+def gauss_newton(solid: Solid, g: np.ndarray, *, max_iterations: int, solver: str, history: list | None = None):
+    """Gauss-Newton steps on the log volume ratios (:func:`~meshparam.maps.volume_newton.refine_volume`),
+    stopped once a step gains less than :data:`GN_REL_TOLERANCE`: ``(g, steps)``."""
+    with _timed(solid, "gauss_newton", "Gauss-Newton", total=max_iterations, unit="step"):
+        return refine_volume(g, solid.T, solid.vol, solid.pattern, solid.fixed, boundary_faces=solid.Fb,
+                             max_iterations=max_iterations, solver=solver, volume_tolerance=2e-3,
+                             rel_tolerance=GN_REL_TOLERANCE, history=history)
+
+
+def untangle(solid: Solid, g: np.ndarray):
+    """Inverted tets and folded boundary faces removed (:func:`~meshparam.maps.untangle.untangle_ball_map`):
+    ``(g, info)``, ``info`` None where nothing was tangled."""
+    if not (inverted_tet_mask(g, solid.T).any() or folded_faces(g, solid.Fb).size):
+        return g, None
+    with _timed(solid, "untangle", "untangling"):
+        return untangle_ball_map(g, solid.T, solid.fixed, solid.Fb, solid.vol_share, solid.face_share)
+
+
+def barrier_descent(solid: Solid, g: np.ndarray):
+    """The barrier descent of :func:`~meshparam.maps.untangle.polish_ball_map`: ``(g, info)``."""
+    with _timed(solid, "polish", "barrier descent"):
+        return polish_ball_map(g, solid.T, solid.fixed, solid.Fb, solid.vol_share, solid.face_share,
+                               iterations=int(min(3000, max(200, 3e6 / len(solid.T)))))
+
+
+def lbfgs_polish(solid: Solid, g: np.ndarray, plan: _Plan, be, dsolver, *, iterations: int | None, rough: bool,
+                 after_gn: bool, very_wide: bool):
+    """The L-BFGS of :func:`~meshparam.maps.volume_lbfgs.refine_ball_lbfgs` on the tets, then the vertex
+    stars: ``(g, info)``.
+
+    Its metric is the image's cotangent Laplacian weighted by :func:`_curvature_metric`, rebuilt during
+    the descent after an untangling (``rough``; docs/decisions.md D8, D11); above
+    :data:`LBFGS_LARGE_VERTICES` the stretch Laplacian (4.17) of ``g`` and the star phase alone.
+    Without an explicit ``iterations`` a rough start may run :data:`EXTEND_ITERATIONS` times its budget
+    (:data:`EXTEND_AFTER_GN` after Gauss-Newton steps) while the energy keeps falling.
+    """
+    factory = None
+    if plan.large_star:
+        metric = _regularized(solid.pattern, be.tet_stretch_laplacian_data(solid.pattern, solid.Vn, solid.T, g),
+                              solid.graph)
+        metric[solid.pattern.diag_pos] *= 1.0 + METRIC_SHIFT
+        precond = dsolver.preconditioner(metric)
+        its = star_its = iterations if iterations is not None else LARGE_STAR_ITERATIONS
+    else:
+        its = iterations if iterations is not None else lbfgs_iteration_cap(plan.method, len(solid.T))
+        star_its = int(round(STAR_SHARE * its))
+        factory = _curvature_metric(solid.pattern, solid.graph, be, solid.T, solid.vol, dsolver)
+        precond = factory(g)
+        if not rough:  # ratios near 1 and staying so: the metric barely changes
             factory = None
-            if not large_star:
-                factory = _curvature_metric(pattern, graph, be, T_work, vs, dsolver)
-                precond = factory(g)
-                if not rough:  # ratios near 1 and staying so: the metric barely changes (the 12^3 cube:
-                    factory = None  # the same D, 0.5 s more with the rebuilds)
-            with stage("L-BFGS", total=extend * its):
-                g, lbfgs_info = refine_ball_lbfgs(g, T_work, fixed, Fb, vol_share, face_share, precond, metric_factory=factory,
-                                                  iterations=its - star_its, star_iterations=star_its,
-                                                  local_damping=very_wide and not boundary_bound,
-                                                  keep_best=large_star, robust_star=very_wide, extend=extend)
-            history.append(scaled_stretch_energy(vs, T_work, g))
-            timings["lbfgs"] = time.perf_counter() - t
-        left = int(inverted_tet_mask(g, T_work).sum())
-        if left:
-            log.warning("%s: %d inverted tets remain after the refinement", name, left)
-        check_finite(g, "VSEM refinement")
-    check_ball_image(g, T_work, f"{name}: ball map")
-    timings["total"] = time.perf_counter() - t0
-    U = g
-    if not return_result:
-        return U
-    metrics = tet_volume_metrics(V, T_work, U, boundary_faces=Fb)
-    metrics["boundary_folded_faces"] = int(folded_faces(U, Fb).size)
-    res = MapResult(U=U, method=f"ball-{method}", energy_history=history, iterations=len(history) - 1,
-                    timings=timings, metrics=metrics,
-                    info={"boundary": sphere.report(), "n_boundary_vertices": int(bverts.size),
-                          "gauss_newton_iterations": n_gn, "backend": be.describe(), "untangling": untangled,
-                          "cap_tets": caps, "factorizations": dsolver.factorizations, "volume_solver": type(dsolver).__name__,
-                          "lbfgs": lbfgs_info,
-                          "gauss_newton": ("skipped (large)" if large else
-                                           f"{n_gn} steps after the untangling" if method == "refined" and n_gn else
-                                           f"not used ({method})" if method in ("refined", "fast") else None)})
-    return res
+    extend = ((EXTEND_AFTER_GN if after_gn else EXTEND_ITERATIONS)
+              if plan.method == "refined" and rough and not plan.large_star and iterations is None else 1)
+    with _timed(solid, "lbfgs", "L-BFGS", total=extend * its):
+        return refine_ball_lbfgs(g, solid.T, solid.fixed, solid.Fb, solid.vol_share, solid.face_share, precond,
+                                 metric_factory=factory, iterations=its - star_its, star_iterations=star_its,
+                                 local_damping=very_wide and not solid.boundary_bound, keep_best=plan.large_star,
+                                 robust_star=very_wide, extend=extend)
+
+
+def refine(solid: Solid, g: np.ndarray, plan: _Plan, *, caps: dict, be, dsolver, history: list,
+           gn_iterations: int, lbfgs_iterations: int | None, solver: str):
+    """Every method's steps after (4.20) but the paper's: untangling, refinement, polish: ``(g, steps)``.
+
+    ``"newton"``: Gauss-Newton steps, the untangling where tets stay inverted, Gauss-Newton again.
+    ``"refined"``/``"fast"``: the untangling, Gauss-Newton steps where the map came out of one
+    (``"refined"``; docs/decisions.md D11), the L-BFGS polish. A very wide tangle (more than
+    :data:`WIDE_TANGLE_SHARE` of the vertices freed; :data:`VERY_WIDE_TANGLE_SHARE` under the L-BFGS) or
+    a rough map of a solid whose vertices are nearly all on the boundary first gets a barrier descent.
+    """
+    steps = {"gauss_newton_iterations": 0, "untangling": None, "lbfgs": None}
+    solid.timings.setdefault("gauss_newton", 0.0)
+    skip_gn = plan.large or plan.lbfgs
+    if plan.large:
+        log.info("%s: %d vertices: refinement skipped (above the method's limit)", solid.name, solid.n)
+    if not skip_gn:
+        g, steps["gauss_newton_iterations"] = gauss_newton(solid, g, max_iterations=gn_iterations, solver=solver,
+                                                           history=history)
+    g, untangled = untangle(solid, g)
+    tangled = untangled is not None
+    freed = untangled["freed_vertices"] if tangled else 0
+    wide = freed > WIDE_TANGLE_SHARE * solid.n and not plan.large
+    very_wide = freed > VERY_WIDE_TANGLE_SHARE * solid.n and not plan.large
+    rough = tangled or caps["inverted_before"] > 0  # the map comes out of an untangling
+    if (solid.boundary_bound and not plan.large and rough) or (wide and (not plan.lbfgs or very_wide)):
+        g, descent = barrier_descent(solid, g)
+        if tangled:
+            untangled["polish"] = descent
+    if tangled and not skip_gn:
+        g, more = gauss_newton(solid, g, max_iterations=gn_iterations, solver=solver, history=history)
+        steps["gauss_newton_iterations"] += more
+    after_gn = plan.method == "refined" and plan.lbfgs and rough
+    if after_gn:
+        # its energy is not (4.18): not in the history
+        g, more = gauss_newton(solid, g, max_iterations=gn_iterations, solver=solver)
+        steps["gauss_newton_iterations"] += more
+        after_gn = more > 0
+    if plan.lbfgs or plan.large_star:
+        g, steps["lbfgs"] = lbfgs_polish(solid, g, plan, be, dsolver, iterations=lbfgs_iterations, rough=rough,
+                                         after_gn=after_gn, very_wide=very_wide)
+        history.append(scaled_stretch_energy(solid.vol, solid.T, g))
+    left = int(inverted_tet_mask(g, solid.T).sum())
+    if left:
+        log.warning("%s: %d inverted tets remain after the refinement", solid.name, left)
+    check_finite(g, "VSEM refinement")
+    steps["untangling"] = untangled
+    return g, steps
 
 
 #: U alone, and the MapResult: one return type each

@@ -22,7 +22,7 @@ def prepare_surface(V, F, *, validate: bool, name: str):
         raise MeshValidationError(name, "bad_dtype", f"F must hold integers, got {F.dtype}")
     F = F.astype(np.int64)
     if validate:
-        from ..validation import validate_surface
+        from ..surface.validation import validate_surface
 
         orientation = float(validate_surface(V, F, name=name).orientation)
     else:
@@ -91,7 +91,7 @@ def check_sphere_image(U: np.ndarray, F: np.ndarray, what: str):
 
 def check_ball_image(U: np.ndarray, T: np.ndarray, what: str):
     """Refuse a ball map with non-finite coordinates or a collapsed image (:class:`NumericalError`)."""
-    from ..tetlaplacian import tet_volumes
+    from ..solid.laplacian import tet_volumes
 
     check_finite(U, what)
     volume = float(np.abs(tet_volumes(U, T)).sum())
@@ -100,9 +100,9 @@ def check_ball_image(U: np.ndarray, T: np.ndarray, what: str):
                              f"{4 * np.pi / 3:.4g})")
 
 
-#: ``backend="auto"`` uses OpenCL only when a map assembles at least this many element values in
-#: all (elements x assemblies): below it, building the programs and the gather lists costs more
-#: than the kernels save (measured: benchmarks/bench_kernels.py).
+#: ``backend="auto"`` uses OpenCL only when a map assembles at least this many element values in all (elements x
+#: assemblies): below it, building the programs and the gather lists costs more than the kernels save
+#: (benchmarks/bench_kernels.py).
 AUTO_OPENCL_WORK = 2_000_000
 
 

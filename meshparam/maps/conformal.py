@@ -6,15 +6,21 @@ import time
 
 import numpy as np
 
-from ..bijectivity import folded_faces, repair_sphere_folds
-from ..progress import stage
 from ..errors import NotRepresentableError
 from ..geometry import element_columns, face_areas
-from ..laplacian import LaplacianPattern, cotangent_corner_weights, intrinsic_delaunay
+from ..linalg.solvers import DirichletSolver, SolverName
 from ..params import check_options
-from ..solvers import DirichletSolver, SolverName
-from .common import (check_finite, check_sphere_image, orient_like_source, pick_backend, prepare_surface,
-                     raise_folds_left)
+from ..progress import stage
+from ..surface.bijectivity import folded_faces, repair_sphere_folds
+from ..surface.laplacian import LaplacianPattern, cotangent_corner_weights, intrinsic_delaunay
+from .common import (
+    check_finite,
+    check_sphere_image,
+    orient_like_source,
+    pick_backend,
+    prepare_surface,
+    raise_folds_left,
+)
 from .mobius import mobius_balance, mobius_minimize_angles
 from .result import MapResult, public_maps
 from .stereographic import inverse_stereographic, inversion, outer_set, stereographic
@@ -146,7 +152,7 @@ def conformal_core(V, F, Vn, orientation, *, max_iterations, tolerance, radius, 
     compressive on long protrusions, where the conformal factor underflows (an octopus's
     tentacles reach chordal areas of 1e-22 and fold numerically). ``weights="intrinsic_delaunay"``
     uses the cotangent Laplacian of the intrinsic Delaunay triangulation
-    (:func:`meshparam.laplacian.intrinsic_delaunay`; its own pattern, returned).
+    (:func:`meshparam.surface.laplacian.intrinsic_delaunay`; its own pattern, returned).
     ``mobius`` is False, True (or ``"area"``: :func:`mobius_balance`) or ``"angle"`` (then
     :func:`meshparam.maps.mobius.mobius_minimize_angles`).
     """
@@ -184,7 +190,7 @@ def _fold_free_fallback(V, F, Vn, orientation, U, left, repaired, *, solver, nam
     Alg. 4.1's solve, bijective in exact arithmetic), Möbius-balanced, refined by the fold-free descent of
     the conformal distortion (:mod:`meshparam.maps.angle_lbfgs`). Returns ``(U, report)``; raises as
     :func:`meshparam.maps.common.raise_folds_left` where the Tutte map folds too."""
-    from ..metrics import angle_distortion
+    from ..surface.metrics import angle_distortion
     from .angle_lbfgs import refine_conformal_lbfgs
 
     T, *_ = conformal_core(V, F, Vn, orientation, max_iterations=0, tolerance=1e-6, radius=1.5, mobius=True,
@@ -239,7 +245,7 @@ def _spherical_conformal_map(V, F, *, max_iterations: int = 50, tolerance: float
         obtuse triangles; the same map on a Delaunay mesh. It is assembled on the host (``backend``
         serves (4.2) only). Figures: ``docs/decisions.md``.
     repair : bool
-        Unfold any folded face with :func:`meshparam.bijectivity.repair_sphere_folds`.
+        Unfold any folded face with :func:`meshparam.surface.bijectivity.repair_sphere_folds`.
     solver : {"auto", "cholmod", "scipy"}
         Sparse solver backend.
     backend : {"auto", "numpy", "opencl"}
@@ -247,7 +253,7 @@ def _spherical_conformal_map(V, F, *, max_iterations: int = 50, tolerance: float
         only for large enough work (:data:`meshparam.maps.common.AUTO_OPENCL_WORK`); the
         environment variable ``MESHPARAM_BACKEND`` overrides ``"auto"``.
     validate : bool
-        Check the mesh first (:func:`meshparam.validation.validate_surface`).
+        Check the mesh first (:func:`meshparam.surface.validation.validate_surface`).
     name : str
         Mesh name used in error messages.
 
@@ -318,7 +324,7 @@ def _spherical_conformal_map(V, F, *, max_iterations: int = 50, tolerance: float
     timings["total"] = time.perf_counter() - t0
     if not return_result:
         return U
-    from ..metrics import sphere_distortion
+    from ..surface.metrics import sphere_distortion
 
     res = MapResult(U=U, method="conformal", energy_history=history, iterations=len(history) - 1,
                     timings=timings, repaired_faces=repaired, orientation_flipped=flipped,

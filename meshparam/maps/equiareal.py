@@ -3,22 +3,29 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
 
-from ..progress import done, stage
-from ..bijectivity import folded_faces, repair_sphere_folds
 from ..geometry import face_areas
-from ..laplacian import stretch_corner_weights
+from ..linalg.solvers import SolverName
 from ..params import check_options
-from ..solvers import SolverName
+from ..progress import done, stage
+from ..surface.bijectivity import folded_faces, repair_sphere_folds
+from ..surface.laplacian import stretch_corner_weights
 from .area_lbfgs import refine_area_lbfgs
 from .area_newton import fold_free_step, log_area_energy, normalized_stretch_energy, refine_equiareal
-from .gauss_newton import vertex_element_incidence
-from .common import (check_finite, check_sphere_image, orient_like_source, pick_backend, prepare_surface,
-                     raise_folds_left)
+from .common import (
+    check_finite,
+    check_sphere_image,
+    orient_like_source,
+    pick_backend,
+    prepare_surface,
+    raise_folds_left,
+)
 from .conformal import conformal_core
+from .gauss_newton import vertex_element_incidence
 from .result import MapResult, public_maps
 from .stereographic import inverse_stereographic, inversion, outer_set, stereographic
 
@@ -110,15 +117,14 @@ def sem_iterations(Vn, F, pattern, dsolver, U, *, source_areas, orientation, max
 
 
 def area_ratios_sd(Vn: np.ndarray, F: np.ndarray, U: np.ndarray) -> float:
-    """SD of the area ratios (:func:`meshparam.metrics.area_ratios`), the figure the refined map is judged by."""
-    from ..metrics import area_ratios
+    """SD of the area ratios (:func:`meshparam.surface.metrics.area_ratios`), the figure the refined map is judged by."""
+    from ..surface.metrics import area_ratios
 
     return float(area_ratios(Vn, F, U).std())
 
 
-#: The published warm-up also keeps its first iterate that gains less than this share of the excess energy
-#: (the stop of the previous release): on some limbs the later iterates end at a higher area-ratio SD after
-#: the repair (falconstatue_52k: 0.236 there, 0.277 at ``warmup_stall`` 0.005; docs/decisions.md D9).
+#: The published warm-up also keeps its first iterate that gains less than this share of the excess energy: on some
+#: limbs the later iterates end at a higher area-ratio SD after the repair (docs/decisions.md D9).
 CHECKPOINT_STALL = 0.1
 
 #: The refined map goes on with the barrier L-BFGS of :mod:`meshparam.maps.area_lbfgs` where its best
@@ -225,136 +231,198 @@ def _spherical_area_preserving_map(V, F, *, method: Literal["refined", "paper"] 
     t0 = time.perf_counter()
     V, F, Vn, orientation = prepare_surface(V, F, validate=validate, name=name)
     be = pick_backend(backend, F.shape[0] * (1 + (max_iterations if method == "paper" else sem_iterations_max)))
-    timings = {"prepare": time.perf_counter() - t0}
-    cem_history = []
-    spent = (0, 0.0)  # factorizations and their seconds in a discarded conformal start
-    stats = {"factorizations": 0, "factor_seconds": 0.0}  # those of the Gauss-Newton refinement
+    run = _Run(name, V, F, Vn, orientation, face_areas(Vn, F), be, solver,
+               timings={"prepare": time.perf_counter() - t0})
     cem_its = 5 if method == "paper" else cem_iterations
-    U, pattern, dsolver, _ = conformal_core(V, F, Vn, orientation, max_iterations=cem_its, tolerance=1e-6, radius=1.5,
-                                            mobius=True, solver=solver, history=cem_history, timings=timings,
-                                            backend=be)
-    repaired = 0
-    source_areas = face_areas(Vn, F)
-    history = [normalized_stretch_energy(U, F, source_areas)]
-    n_descent = 0
+    U = conformal_start(run, cem_its)
+    counts = {"sem": 0, "gn": 0, "descent": 0}
     t = time.perf_counter()
     if method == "paper":
-        U, n_sem = sem_iterations(Vn, F, pattern, dsolver, U, source_areas=source_areas, orientation=orientation,
-                                  max_iterations=max_iterations, tolerance=tolerance, radius=radius,
-                                  stop_on_fold=False, history=history, backend=be)
-        timings["sem"] = time.perf_counter() - t
-        n_gn = 0
+        U, counts["sem"] = sem_iterations(Vn, F, run.pattern, run.dsolver, U, source_areas=run.source_areas,
+                                          orientation=orientation, max_iterations=max_iterations,
+                                          tolerance=tolerance, radius=radius, stop_on_fold=False,
+                                          history=run.history, backend=be)
+        run.timings["sem"] = time.perf_counter() - t
     else:
-        U, repaired = repair_sphere_folds(Vn, F, U, orientation=orientation)
-        left = folded_faces(U, F, orientation=orientation).size
-        # the conformal factor underflowed (long protrusions) or negative cotangent weights folded the
-        # harmonic map: start from the convex combination map instead (the equiareal steps do not depend
-        # on the start's weights), and if its (4.4) iterations fold too, from its initial map alone: a
-        # Tutte embedding of the mesh in a triangle, bijective (seen on an fTetWild knight's boundary,
-        # where both iterated starts leave 4-6 folds that the repair cannot remove)
-        for its in (cem_its, 0):
-            if not left:
-                break
-            log.info("%s: start folds %d faces; using a uniform-weight start with %d iterations of (4.4)",
-                     name, left, its)
-            cem_history.clear()
-            spent = (spent[0] + dsolver.factorizations, spent[1] + dsolver.factor_seconds)
-            U, pattern, dsolver, _ = conformal_core(V, F, Vn, orientation, max_iterations=its, tolerance=1e-6,
-                                                    radius=1.5, mobius=True, solver=solver, history=cem_history,
-                                                    timings=timings, weights="uniform", pattern=pattern)
-            history[0] = normalized_stretch_energy(U, F, source_areas)
-            U, rep = repair_sphere_folds(Vn, F, U, orientation=orientation)
-            repaired += rep
-            left = folded_faces(U, F, orientation=orientation).size
-        if left:
-            raise_folds_left(Vn, F, U, left, repaired, "fold-free start of the equiareal map (conformal, "
-                             "uniform-weight and Tutte)", name)
+        start = fold_free_start(run, U, cem_its)
+        U, counts["sem"] = sem_iterations(Vn, F, run.pattern, run.dsolver, start, source_areas=run.source_areas,
+                                          orientation=orientation, max_iterations=sem_iterations_max,
+                                          tolerance=tolerance, radius=radius, stop_on_fold=True,
+                                          history=run.history, backend=be)
+        run.timings["sem"] = done("SEM iterations (Alg. 4.3)", time.perf_counter() - t, f"{counts['sem']} it")
         gn = dict(max_iterations=max_iterations, regularization=regularization, area_tolerance=area_tolerance,
-                  solver=solver, stats=stats)
-        start = U
-        U, n_sem = sem_iterations(Vn, F, pattern, dsolver, start, source_areas=source_areas,
-                                  orientation=orientation, max_iterations=sem_iterations_max, tolerance=tolerance,
-                                  radius=radius, stop_on_fold=True, history=history, backend=be)
-        timings["sem"] = done("SEM iterations (Alg. 4.3)", time.perf_counter() - t, f"{n_sem} it")
-        t = time.perf_counter()
-        # Two paths to the refinement: the fold-free warm-up's map, and the published iteration's
-        # (global steps, folds repaired), which far-from-equiareal starts need (limbs, blades: the
-        # refinement's local fold-free steps cannot expand a limb). Where the fold-free warm-up could
-        # not take a single step the published one goes first; the second path runs only where the
-        # first stops short of area_tolerance, and the map of lower area-ratio SD is kept.
-        candidates = []
-
-        def fold_free_path():
-            hist = list(history)
-            X, n_gn = refine_equiareal(U, F, source_areas, pattern, orientation=orientation, history=hist, **gn)
-            candidates.append((X, n_sem, n_gn, hist))
-
-        def published_path():
-            hist = history[:1]
-            warmed = published_warm_up(Vn, F, pattern, dsolver, start, source_areas=source_areas,
-                                       orientation=orientation, stall=warmup_stall, tolerance=tolerance,
-                                       radius=radius, history=hist, backend=be)
-            for Y, m_sem in warmed:
-                # the refinement lowers the log-area energy; on a few limbs it raises the SD of the ratios,
-                # the figure judged (falconstatue_52k: 0.236 -> 0.313), so its start competes too
-                h = hist[:m_sem + 1]  # the energies up to this iterate
-                candidates.append((Y, m_sem, 0, list(h)))
-                Y, m_gn = refine_equiareal(Y, F, source_areas, pattern, orientation=orientation, history=h, **gn)
-                candidates.append((Y, m_sem, m_gn, h))
-
-        paths = [published_path, fold_free_path] if n_sem == 0 else [fold_free_path, published_path]
-        with stage("Gauss-Newton on the log area ratios", unit="step"):
-            for run in paths:
-                run()
-                if candidates and np.sqrt(log_area_energy(candidates[-1][0], F, source_areas)) <= area_tolerance:
-                    break
-        sds = [area_ratios_sd(Vn, F, c[0]) for c in candidates]
-        best = int(np.argmin(sds))
-        (U, n_sem, n_gn, hist), sd = candidates[best], sds[best]
-        history[:] = hist
-        timings["gauss_newton"] = time.perf_counter() - t
+                  solver=solver, stats=run.stats)
+        U, counts["sem"], counts["gn"], sd = gauss_newton_candidates(
+            run, U, counts["sem"], start, gn=gn, area_tolerance=area_tolerance, warmup_stall=warmup_stall,
+            tolerance=tolerance, radius=radius)
         if descent and sd > DESCENT_START * area_tolerance:
-            # still far from equiareal (crushed limbs): the barrier L-BFGS on the ratios themselves, until
-            # within the band where the Gauss-Newton candidates end (the slower tail below it: D10)
-            t = time.perf_counter()
-            with stage("barrier L-BFGS on the area ratios"):
-                X, n_descent = refine_area_lbfgs(U, F, source_areas, orientation=orientation,
-                                                 tolerance=DESCENT_START * area_tolerance)
-            if area_ratios_sd(Vn, F, X) < sd:
-                U = X
-                history.append(normalized_stretch_energy(U, F, source_areas))
-            else:
-                n_descent = 0  # its map was not kept
-            timings["area_descent"] = time.perf_counter() - t
+            U, counts["descent"] = area_descent(run, U, sd, tolerance=DESCENT_START * area_tolerance)
+    U, flipped = _finish(run, U, method, repair)
+    run.timings["factorization"] = run.spent[1] + run.dsolver.factor_seconds + run.stats["factor_seconds"]
+    run.timings["total"] = time.perf_counter() - t0
+    if not return_result:
+        return U
+    from ..surface.metrics import sphere_distortion
+
+    res = MapResult(U=U, method=f"equiareal-{method}", energy_history=run.history, iterations=sum(counts.values()),
+                    timings=run.timings, repaired_faces=run.repaired, orientation_flipped=flipped,
+                    info={"sem_iterations": counts["sem"], "gauss_newton_iterations": counts["gn"],
+                          "descent_iterations": counts["descent"], "cem_iterations": len(run.cem_history) - 1,
+                          "backend": be.describe(),
+                          "factorizations": run.spent[0] + run.dsolver.factorizations + run.stats["factorizations"]})
+    res.metrics = sphere_distortion(V, F, U)
+    return res
+
+
+# --------------------------------------------------------------------------------------------------
+# the stages of the refined map, in the order it runs them
+# --------------------------------------------------------------------------------------------------
+@dataclass
+class _Run:
+    """What SEM's stages share: the normalised surface, its solver and the figures they record."""
+
+    name: str
+    V: np.ndarray
+    F: np.ndarray
+    Vn: np.ndarray
+    orientation: int
+    source_areas: np.ndarray
+    be: object
+    solver: str
+    timings: dict
+    history: list = field(default_factory=list)  # normalised stretch energies (4.8)
+    cem_history: list = field(default_factory=list)
+    pattern: object = None
+    dsolver: object = None
+    spent: tuple = (0, 0.0)  # factorizations and their seconds in discarded conformal starts
+    stats: dict = field(default_factory=lambda: {"factorizations": 0, "factor_seconds": 0.0})  # Gauss-Newton's
+    repaired: int = 0
+
+
+def conformal_start(run: _Run, iterations: int) -> np.ndarray:
+    """CEM with ``iterations`` of (4.4) (Alg. 4.3, step 1); sets the run's pattern and solver."""
+    U, run.pattern, run.dsolver, _ = conformal_core(
+        run.V, run.F, run.Vn, run.orientation, max_iterations=iterations, tolerance=1e-6, radius=1.5, mobius=True,
+        solver=run.solver, history=run.cem_history, timings=run.timings, backend=run.be)
+    run.history[:] = [normalized_stretch_energy(U, run.F, run.source_areas)]
+    return U
+
+
+def fold_free_start(run: _Run, U: np.ndarray, iterations: int) -> np.ndarray:
+    """The conformal start with its folds repaired (App. B.2), or a uniform-weight start where they stay.
+
+    Where the conformal factor underflowed (long protrusions) or negative cotangent weights folded the
+    harmonic map, the convex combination map with ``iterations`` of (4.4), then with none (a Tutte
+    embedding, bijective; the equiareal steps do not depend on the start's weights). Raises
+    :class:`~meshparam.errors.NumericalError` where every start keeps folds.
+    """
+    F, Vn, orientation = run.F, run.Vn, run.orientation
+    U, run.repaired = repair_sphere_folds(Vn, F, U, orientation=orientation)
+    left = folded_faces(U, F, orientation=orientation).size
+    for its in (iterations, 0):
+        if not left:
+            break
+        log.info("%s: start folds %d faces; using a uniform-weight start with %d iterations of (4.4)",
+                 run.name, left, its)
+        run.cem_history.clear()
+        run.spent = (run.spent[0] + run.dsolver.factorizations, run.spent[1] + run.dsolver.factor_seconds)
+        U, run.pattern, run.dsolver, _ = conformal_core(
+            run.V, F, Vn, orientation, max_iterations=its, tolerance=1e-6, radius=1.5, mobius=True,
+            solver=run.solver, history=run.cem_history, timings=run.timings, weights="uniform", pattern=run.pattern)
+        run.history[0] = normalized_stretch_energy(U, F, run.source_areas)
+        U, rep = repair_sphere_folds(Vn, F, U, orientation=orientation)
+        run.repaired += rep
+        left = folded_faces(U, F, orientation=orientation).size
+    if left:
+        raise_folds_left(Vn, F, U, left, run.repaired, "fold-free start of the equiareal map (conformal, "
+                         "uniform-weight and Tutte)", run.name)
+    return U
+
+
+def gauss_newton_candidates(run: _Run, U, n_sem: int, start, *, gn: dict, area_tolerance: float,
+                            warmup_stall: float, tolerance: float, radius: float):
+    """The Gauss-Newton refinement on two paths, and the map of least area-ratio SD: ``(U, n_sem, n_gn, sd)``.
+
+    Paths: from the fold-free warm-up's map ``U``, and from :func:`published_warm_up` of ``start`` (global
+    steps, folds repaired), which far-from-equiareal starts need (limbs, blades: the refinement's local
+    fold-free steps cannot expand a limb). Where the fold-free warm-up took no step the published one goes
+    first; the second runs only where the first stops short of ``area_tolerance``. The published
+    warm-up's own iterates compete too: on a few limbs the refinement, which lowers the log-area energy,
+    raises the SD of the ratios (docs/decisions.md D9).
+    """
+    F, Vn, s = run.F, run.Vn, run.source_areas
+    t = time.perf_counter()
+    candidates = []
+
+    def fold_free_path():
+        hist = list(run.history)
+        X, n_gn = refine_equiareal(U, F, s, run.pattern, orientation=run.orientation, history=hist, **gn)
+        candidates.append((X, n_sem, n_gn, hist))
+
+    def published_path():
+        hist = run.history[:1]
+        warmed = published_warm_up(Vn, F, run.pattern, run.dsolver, start, source_areas=s,
+                                   orientation=run.orientation, stall=warmup_stall, tolerance=tolerance,
+                                   radius=radius, history=hist, backend=run.be)
+        for Y, m_sem in warmed:
+            h = hist[:m_sem + 1]  # the energies up to this iterate
+            candidates.append((Y, m_sem, 0, list(h)))
+            Y, m_gn = refine_equiareal(Y, F, s, run.pattern, orientation=run.orientation, history=h, **gn)
+            candidates.append((Y, m_sem, m_gn, h))
+
+    paths = [published_path, fold_free_path] if n_sem == 0 else [fold_free_path, published_path]
+    with stage("Gauss-Newton on the log area ratios", unit="step"):
+        for path in paths:
+            path()
+            if candidates and np.sqrt(log_area_energy(candidates[-1][0], F, s)) <= area_tolerance:
+                break
+    sds = [area_ratios_sd(Vn, F, c[0]) for c in candidates]
+    best = int(np.argmin(sds))
+    (U, n_sem, n_gn, hist), sd = candidates[best], sds[best]
+    run.history[:] = hist
+    run.timings["gauss_newton"] = time.perf_counter() - t
+    return U, n_sem, n_gn, sd
+
+
+def area_descent(run: _Run, U, sd: float, *, tolerance: float):
+    """The barrier L-BFGS on the area ratios (:mod:`meshparam.maps.area_lbfgs`) where the Gauss-Newton
+    candidates stay far from equiareal (crushed limbs), until within ``tolerance`` (docs/decisions.md D10):
+    ``(U, iterations)``, the map kept only where its SD is below ``sd``."""
+    t = time.perf_counter()
+    with stage("barrier L-BFGS on the area ratios"):
+        X, iterations = refine_area_lbfgs(U, run.F, run.source_areas, orientation=run.orientation,
+                                          tolerance=tolerance)
+    if area_ratios_sd(run.Vn, run.F, X) < sd:
+        U = X
+        run.history.append(normalized_stretch_energy(U, run.F, run.source_areas))
+    else:
+        iterations = 0  # its map was not kept
+    run.timings["area_descent"] = time.perf_counter() - t
+    return U, iterations
+
+
+def _finish(run: _Run, U, method: str, repair: bool):
+    """The map oriented like the source, its folds repaired (App. B.2): ``(U, flipped)``.
+
+    Alg. 4.3 as published is kept runnable to show what it does: folds the repair leaves there are
+    reported (a warning, the metrics), not raised.
+    """
+    F, orientation = run.F, run.orientation
     check_finite(U, "SEM")
     U, flipped = orient_like_source(U, F, orientation)
     if repair and folded_faces(U, F, orientation=orientation).size:
         t = time.perf_counter()
-        U, rep = repair_sphere_folds(Vn, F, U, orientation=orientation)
-        repaired += rep
-        timings["repair"] = time.perf_counter() - t
+        U, rep = repair_sphere_folds(run.Vn, F, U, orientation=orientation)
+        run.repaired += rep
+        run.timings["repair"] = time.perf_counter() - t
         left = folded_faces(U, F, orientation=orientation).size
         if left and method == "paper":
-            # the published algorithm is kept runnable to show what it does: its folds are
-            # reported (metrics, log), not hidden
             log.warning("%s: Alg. 4.3 as published leaves %d folded faces after the repair of App. B.2",
-                        name, left)
+                        run.name, left)
         elif left:
-            raise_folds_left(Vn, F, U, left, rep, "equiareal map", name)
-    check_sphere_image(U, F, f"{name}: equiareal map")
-    timings["factorization"] = spent[1] + dsolver.factor_seconds + stats["factor_seconds"]
-    timings["total"] = time.perf_counter() - t0
-    if not return_result:
-        return U
-    from ..metrics import sphere_distortion
-
-    res = MapResult(U=U, method=f"equiareal-{method}", energy_history=history, iterations=n_sem + n_gn + n_descent,
-                    timings=timings, repaired_faces=repaired, orientation_flipped=flipped,
-                    info={"sem_iterations": n_sem, "gauss_newton_iterations": n_gn, "descent_iterations": n_descent,
-                          "cem_iterations": len(cem_history) - 1, "backend": be.describe(),
-                          "factorizations": spent[0] + dsolver.factorizations + stats["factorizations"]})
-    res.metrics = sphere_distortion(V, F, U)
-    return res
+            raise_folds_left(run.Vn, F, U, left, rep, "equiareal map", run.name)
+    check_sphere_image(U, F, f"{run.name}: equiareal map")
+    return U, flipped
 
 
 #: U alone, and the MapResult: one return type each

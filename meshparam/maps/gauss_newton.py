@@ -17,10 +17,10 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
-from ..progress import advance
 from ..errors import NumericalError
-from ..solvers import SolverName, resolve_solver
-from ..threads import parallel_blas
+from ..linalg.solvers import SolverName, resolve_solver
+from ..linalg.threads import parallel_blas
+from ..progress import advance
 
 log = logging.getLogger(__name__)
 
@@ -114,7 +114,7 @@ class BlockSystem:
         ``b``: unknowns per vertex (2 tangent coordinates on the sphere, 3 in the ball).
     solver : {"auto", "cholmod", "scipy"}
     ordering : {"amd", "metis"}
-        Fill-reducing ordering of the Cholesky factorization (:func:`meshparam.solvers.cholmod_analyze`).
+        Fill-reducing ordering of the Cholesky factorization (:func:`meshparam.linalg.solvers.cholmod_analyze`).
     """
 
     def __init__(self, pattern, pairs: np.ndarray, block: int, *, solver: SolverName = "auto",
@@ -124,7 +124,7 @@ class BlockSystem:
         self.ordering = ordering
         self._pairs = pairs.reshape(pairs.shape[0], -1).ravel()
         # element-corner-pair -> pattern position as a 0/1 matrix: one sparse product gathers all b * b
-        # block components (35 ms against 81 ms for b * b bincounts on a 100K-face sphere map)
+        # block components (twice as fast as b * b bincounts; docs/decisions.md D14)
         self._scatter = sp.csr_matrix((np.ones(self._pairs.size), (self._pairs, np.arange(self._pairs.size))),
                                       shape=(pattern.nnz, self._pairs.size))
         n, b = pattern.n, block
@@ -170,7 +170,7 @@ class BlockSystem:
         if self.backend == "cholmod":
             from sksparse.cholmod import CholmodError
 
-            from ..solvers import cholmod_analyze
+            from ..linalg.solvers import cholmod_analyze
 
             try:
                 if self._symbolic is None:

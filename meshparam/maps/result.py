@@ -28,7 +28,7 @@ class MapResult:
     orientation_flipped : bool
         Whether the final reflection was applied to match the input's orientation.
     metrics : dict
-        Distortion figures (:func:`meshparam.metrics.sphere_distortion`).
+        Distortion figures (:func:`meshparam.surface.metrics.sphere_distortion`).
     """
 
     U: np.ndarray

@@ -14,7 +14,7 @@ penalty that is zero exactly when every element has at least a ``margin`` of its
 over the vertices near the defects (the rest stay fixed), with boundary vertices parametrised
 radially (``x = p / |p|``) so they stay on the unit sphere, by L-BFGS in the metric of the freed
 vertices' graph Laplacian, each element's edges weighted by ``share^(-2/3)``
-(:func:`meshparam.maps.volume_lbfgs.preconditioned_lbfgs`). Here ``|tau|`` is a tet's share of the
+(:func:`meshparam.maps.lbfgs.preconditioned_lbfgs`). Here ``|tau|`` is a tet's share of the
 ball's volume in the source, ``c_t`` a boundary face's share of it by area, and
 ``det(f(t)) / 6`` the signed volume of the cone from the centre over the face: positive exactly
 when the face is unfolded on the sphere (App. B.1). With every tet positive and every boundary
@@ -35,9 +35,10 @@ import time
 import numpy as np
 
 from ..geometry import corner_edges, cross_columns, dot_columns, element_columns
-from ..bijectivity import face_dets
-from ..tetlaplacian import TET_EDGES, tet_volumes
-from .volume_lbfgs import BarrierVolumeEnergy, preconditioned_lbfgs, pull_back, retract
+from ..solid.laplacian import TET_EDGES, tet_volumes
+from ..surface.bijectivity import face_dets
+from .lbfgs import preconditioned_lbfgs, pull_back, retract
+from .volume_lbfgs import BarrierVolumeEnergy
 
 log = logging.getLogger(__name__)
 
@@ -54,9 +55,8 @@ POSITIVE_ITERATIONS = 20
 #: region around those left (docs/decisions.md D8).
 PROGRESS_ITERATIONS = 60
 PROGRESS_GAIN = 0.05
-#: ... or, in the last round, once the penalty gains less than :data:`STALL_GAIN` over
-#: :data:`STALL_ITERATIONS` iterations, positive or not (octopus_16k_tet: 12 of 37112 tets left inverted
-#: after 84 s, where going on until all are positive ran past 300 s; docs/decisions.md D8).
+#: ... or, in the last round, once the penalty gains less than :data:`STALL_GAIN` over :data:`STALL_ITERATIONS`
+#: iterations, positive or not (docs/decisions.md D8, D14).
 STALL_ITERATIONS = 200
 STALL_GAIN = 0.01
 
@@ -107,97 +107,110 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
         info.update(inverted_after=0, folded_after=0, seconds=time.perf_counter() - t0)
         return U, info
 
-    seeds = np.zeros(n, dtype=bool)
-    seeds[T[bad_t].ravel()] = True
-    seeds[faces[bad_f].ravel()] = True
+    seeds = _defect_vertices(n, T, faces, bad_t, bad_f)
     freed = np.zeros(n, dtype=bool)
     grow_through = [T] if neighbours is None else list(neighbours)
     for round_ in range(max_rounds):
         free = _grow(seeds, grow_through, 0 if round_ == 0 else rings * 2 ** (round_ - 1))
-        info["rounds"] = round_ + 1
-        info["free_vertices"] = int(free.sum())
         freed |= free
-        info["freed_vertices"] = int(freed.sum())
-        tets = np.flatnonzero(free[T].any(axis=1))
-        tris = np.flatnonzero(free[faces].any(axis=1))
-        # local numbering of the vertices the penalty sees; the fixed ones are constants
-        support = np.unique(np.concatenate([T[tets].ravel(), faces[tris].ravel()]))
-        local = np.full(n, -1, dtype=np.int64)
-        local[support] = np.arange(support.size)
-        Tl, Fl = local[T[tets]], local[faces[tris]]
-        t_target = margin * vol_src[tets]
-        f_target = margin * face_share[tris]
-        # each element's deficit relative to its own share: a tiny tet of a crushed limb weighs as much
-        # as any other (scaled by the mean share, the penalty ignored them: docs/decisions.md D8)
-        t_sc, f_sc = vol_src[tets], face_share[tris]
-        idx = np.flatnonzero(free)
-        free_local = local[idx]
-        on_sphere = boundary[idx]
-        base = U[support]
-        m = support.size
-
-        state = {"clear": False, "best": np.inf, "best_it": 0, "best_E": np.inf}
-
-        def energy(x):
-            Q, norm = retract(x.reshape(-1, 3), on_sphere)
-            X = base.copy()
-            X[free_local] = Q
-            vol, tet_grads, det, face_grads = _element_volumes(X, Tl, Fl)
-            state["clear"] = bool((vol >= CLEAR * t_target).all() and (det >= CLEAR * f_target).all())
-            state["bad"] = int((vol <= 0).sum() + (det <= 0).sum())
-            state["positive"] = state["bad"] == 0
-            s = np.maximum(0.0, t_target - vol) / t_sc
-            sf = np.maximum(0.0, f_target - det) / f_sc
-            g = _gradient(m, Tl, tet_grads, -2.0 * s / t_sc, Fl, face_grads, -2.0 * sf / f_sc)
-            return float(s @ s + sf @ sf), pull_back(g[free_local], Q, on_sphere, norm).ravel()
-
-        history = []
-        last_chance = round_ == max_rounds - 1 or free.all()
-
-        def stop(it, x, E):
-            # the flags are those of the last evaluation: the accepted iterate
-            if state["clear"]:
-                return True
-            if state["positive"]:
-                state["since_positive"] = state.get("since_positive", 0) + 1
-                if state["since_positive"] > POSITIVE_ITERATIONS:
-                    return True
-            if state["bad"] < state["best"] or E < (1.0 - PROGRESS_GAIN) * state["best_E"]:
-                state["best"], state["best_it"], state["best_E"] = min(state["bad"], state["best"]), it, E
-            if not last_chance:
-                return it - state["best_it"] > PROGRESS_ITERATIONS  # a wider region is next
-            history.append(E)
-            return bool(len(history) > STALL_ITERATIONS and history[-1] > (1.0 - STALL_GAIN) *
-                        history[-1 - STALL_ITERATIONS])
-
-        x, res = preconditioned_lbfgs(energy, U[idx].ravel(), _free_metric(Tl, Fl, free_local, m, t_sc, f_sc),
-                                      iterations=max_iterations, rel_tolerance=1e-12, callback=stop)
+        info.update(rounds=round_ + 1, free_vertices=int(free.sum()), freed_vertices=int(freed.sum()))
+        trial, tets, tris, res = _penalty_round(U, T, faces, free, boundary, vol_src, face_share, margin=margin,
+                                                last_chance=round_ == max_rounds - 1 or free.all(),
+                                                max_iterations=max_iterations)
         info["iterations"] += int(res["iterations"])
-        P = x.reshape(-1, 3)
-        P[on_sphere] /= np.linalg.norm(P[on_sphere], axis=1, keepdims=True)
-        trial = U.copy()
-        trial[idx] = P
         # only the elements touching the moved vertices can have changed sign
         trial_t, trial_f = bad_t.copy(), bad_f.copy()
         trial_t[tets] = tet_volumes(trial, T[tets]) <= 0
         trial_f[tris] = face_dets(trial, faces[tris]) <= 0
         left_t, left_f = int(trial_t.sum()), int(trial_f.sum())
         log.info("untangling round %d: %d free vertices, penalty %.3g after %d iterations, %d inverted tets and "
-                 "%d folded boundary faces left", round_ + 1, idx.size, res["energy_after"], res["iterations"], left_t,
-                 left_f)
+                 "%d folded boundary faces left", round_ + 1, int(free.sum()), res["energy_after"],
+                 res["iterations"], left_t, left_f)
         if left_t + left_f < int(bad_t.sum() + bad_f.sum()):
             U, bad_t, bad_f = trial, trial_t, trial_f
-        if left_t == 0 and left_f == 0:
+        if (left_t == 0 and left_f == 0) or free.all():
             break
-        if free.all():
-            break
-        seeds = np.zeros(n, dtype=bool)
-        seeds[T[bad_t].ravel()] = True
-        seeds[faces[bad_f].ravel()] = True
+        seeds = _defect_vertices(n, T, faces, bad_t, bad_f)
     info["inverted_after"] = int(bad_t.sum())
     info["folded_after"] = int(bad_f.sum())
     info["seconds"] = time.perf_counter() - t0
     return U, info
+
+
+def _defect_vertices(n: int, T, faces, bad_t, bad_f) -> np.ndarray:
+    """Mask of the vertices of the inverted tets and folded boundary faces."""
+    seeds = np.zeros(n, dtype=bool)
+    seeds[T[bad_t].ravel()] = True
+    seeds[faces[bad_f].ravel()] = True
+    return seeds
+
+
+def _penalty_round(U, T, faces, free, boundary, vol_src, face_share, *, margin: float, last_chance: bool,
+                   max_iterations: int):
+    """One round of the module docstring's penalty over the ``free`` vertices: ``(trial map, tets, tris, res)``.
+
+    ``tets`` and ``tris`` are the elements that touch a free vertex (the only ones whose sign can change),
+    ``res`` the L-BFGS's record. The round stops as :data:`CLEAR`, :data:`POSITIVE_ITERATIONS`,
+    :data:`PROGRESS_ITERATIONS` (not the last round) and :data:`STALL_ITERATIONS` (the last) say.
+    """
+    n = U.shape[0]
+    tets = np.flatnonzero(free[T].any(axis=1))
+    tris = np.flatnonzero(free[faces].any(axis=1))
+    # local numbering of the vertices the penalty sees; the fixed ones are constants
+    support = np.unique(np.concatenate([T[tets].ravel(), faces[tris].ravel()]))
+    local = np.full(n, -1, dtype=np.int64)
+    local[support] = np.arange(support.size)
+    Tl, Fl = local[T[tets]], local[faces[tris]]
+    t_target = margin * vol_src[tets]
+    f_target = margin * face_share[tris]
+    # each element's deficit relative to its own share: a tiny tet of a crushed limb weighs as much as any
+    # other (docs/decisions.md D8)
+    t_sc, f_sc = vol_src[tets], face_share[tris]
+    idx = np.flatnonzero(free)
+    free_local = local[idx]
+    on_sphere = boundary[idx]
+    base = U[support]
+    m = support.size
+    state = {"clear": False, "best": np.inf, "best_it": 0, "best_E": np.inf}
+
+    def energy(x):
+        Q, norm = retract(x.reshape(-1, 3), on_sphere)
+        X = base.copy()
+        X[free_local] = Q
+        vol, tet_grads, det, face_grads = _element_volumes(X, Tl, Fl)
+        state["clear"] = bool((vol >= CLEAR * t_target).all() and (det >= CLEAR * f_target).all())
+        state["bad"] = int((vol <= 0).sum() + (det <= 0).sum())
+        state["positive"] = state["bad"] == 0
+        s = np.maximum(0.0, t_target - vol) / t_sc
+        sf = np.maximum(0.0, f_target - det) / f_sc
+        g = _gradient(m, Tl, tet_grads, -2.0 * s / t_sc, Fl, face_grads, -2.0 * sf / f_sc)
+        return float(s @ s + sf @ sf), pull_back(g[free_local], Q, on_sphere, norm).ravel()
+
+    history = []
+
+    def stop(it, x, E):
+        # the flags are those of the last evaluation: the accepted iterate
+        if state["clear"]:
+            return True
+        if state["positive"]:
+            state["since_positive"] = state.get("since_positive", 0) + 1
+            if state["since_positive"] > POSITIVE_ITERATIONS:
+                return True
+        if state["bad"] < state["best"] or E < (1.0 - PROGRESS_GAIN) * state["best_E"]:
+            state["best"], state["best_it"], state["best_E"] = min(state["bad"], state["best"]), it, E
+        if not last_chance:
+            return it - state["best_it"] > PROGRESS_ITERATIONS  # a wider region is next
+        history.append(E)
+        return bool(len(history) > STALL_ITERATIONS and history[-1] > (1.0 - STALL_GAIN) *
+                    history[-1 - STALL_ITERATIONS])
+
+    x, res = preconditioned_lbfgs(energy, U[idx].ravel(), _free_metric(Tl, Fl, free_local, m, t_sc, f_sc),
+                                  iterations=max_iterations, rel_tolerance=1e-12, callback=stop)
+    P = x.reshape(-1, 3)
+    P[on_sphere] /= np.linalg.norm(P[on_sphere], axis=1, keepdims=True)
+    trial = U.copy()
+    trial[idx] = P
+    return trial, tets, tris, res
 
 
 def untangle_cap_tets(X, T, boundary, faces, vol_src, face_share):
@@ -225,7 +238,7 @@ def _free_metric(Tl, Fl, free_local, m, t_share, f_share):
     ``t_share``, ``f_share``), the diagonal raised by 1 % (definite also where no vertex is fixed)."""
     import scipy.sparse as sp
 
-    from ..solvers import cholmod_analyze, resolve_solver
+    from ..linalg.solvers import cholmod_analyze, resolve_solver
 
     E = np.concatenate([Tl[:, TET_EDGES].reshape(-1, 2), Fl[:, [0, 1]], Fl[:, [1, 2]], Fl[:, [2, 0]]])
     # each element's edges weighted like its relative penalty's curvature, ~ 1 / h^2 with h = share^(1/3)
@@ -293,7 +306,7 @@ def polish_ball_map(U, T, boundary, faces, vol_src, face_share, *, iterations: i
     normalised volume ratios, ``gamma`` the boundary faces' normalised cone-volume ratios against
     their area shares ``c_t``), a barrier for both: it is infinite at a flat tet or face
     (:class:`meshparam.maps.volume_lbfgs.BarrierVolumeEnergy`), by
-    :func:`~meshparam.maps.volume_lbfgs.preconditioned_lbfgs` in the plain (identity) metric, whose line
+    :func:`~meshparam.maps.lbfgs.preconditioned_lbfgs` in the plain (identity) metric, whose line
     search refuses any inverting or folding step; boundary vertices parametrised radially stay on the
     sphere. Used after :func:`untangle_ball_map`, where the
     Gauss-Newton steps, damped by the near-flat tets the untangling leaves, stall.

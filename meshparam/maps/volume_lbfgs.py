@@ -1,8 +1,8 @@
 """Preconditioned L-BFGS on a barrier volume energy: the default refinement of the ball map.
 
-The fixed-point iteration (4.20) of Alg. 4.4 stalls at a biased point (D = 0.0194 after its 10
-iterations on a 105K-tet deformed cube), and the Gauss-Newton refinement of :mod:`.volume_newton`
-factors a 3n x 3n matrix every step (1.2-1.5 s each at 105K tets). Here the map minimises
+The fixed-point iteration (4.20) of Alg. 4.4 stalls at a biased point, and the Gauss-Newton
+refinement of :mod:`.volume_newton` factors a 3n x 3n matrix every step (docs/decisions.md D14).
+Here the map minimises
 
     E(f) = sum_tau w_tau log(rho_tau)^2 + lambda sum_t c_t log(gamma_t)^2,
 
@@ -15,9 +15,7 @@ stays bijective. Boundary vertices glide on the sphere (parametrised radially, `
 The metric of the L-BFGS is the source's volumetric Laplacian ``L`` (4.12)-(4.14) with its diagonal
 raised by :data:`SHIFT`, over all vertices, factored once on the symbolic analysis of the harmonic
 solve (or one AMG hierarchy for large solids): in that metric the iterations see the mesh as
-smooth, and 40 of them take the 105K-tet cube from the harmonic map's D = 0.171 to 0.0075 in 1.3-1.9 s
-on 2 cores (with the interior block's factor and a diagonal for the boundary rows as the metric:
-0.0099). The two-loop recursion applies the metric once per iteration: the preconditioned differences
+smooth. The two-loop recursion applies the metric once per iteration: the preconditioned differences
 ``K^-1 y`` are kept with the pairs.
 
 With ``metric_factory`` the metric follows the map: every :data:`REFRESH` iterations it is rebuilt at
@@ -29,9 +27,8 @@ vertex, a smoothed measure), which the tet term above evens out only indirectly:
 on single badly shaped tets. A last phase therefore minimises a vertex-star energy, the squared
 difference of the stars' volume shares over their geometric mean (:class:`BarrierVolumeEnergy` with
 ``star_weight`` and ``star_form``), the tet term kept at :data:`STAR_TET_WEIGHT` as a regulariser and the
-barrier unchanged. Measured on the 105K-tet cube: 30 tet iterations then 10 star iterations give
-D = 0.0038 against 0.0075 for 40 tet iterations (same time); spot_tet 0.0090 -> 0.0012, the 12^3 cube
-0.0051 -> 0.0004.
+barrier unchanged: for the same time it reaches about half the D of the tet term alone
+(docs/decisions.md D14).
 """
 from __future__ import annotations
 
@@ -42,36 +39,19 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from ..progress import advance
 from ..geometry import corner_edges, cross_columns, dot_columns, element_columns
-from ..threads import serial_blas
+from ..linalg.threads import serial_blas
+from .lbfgs import preconditioned_lbfgs, pull_back, retract
 
 log = logging.getLogger(__name__)
 
-#: Relative raise of the Laplacian's diagonal in the metric (it makes the all-vertex Laplacian
-#: definite). Measured on the 105K-tet cube after 40 iterations: 0.01 gives D = 0.0074, 0.1 gives 0.0125.
+#: Relative raise of the Laplacian's diagonal in the metric (it makes the all-vertex Laplacian definite;
+#: docs/decisions.md D14).
 SHIFT = 0.01
 #: Weight ``lambda`` of the boundary faces' term.
 FACE_WEIGHT = 0.01
 #: Iterations between refreshed metrics (``metric_factory`` of :func:`refine_ball_lbfgs`).
 REFRESH = 20
-#: Sufficient-decrease constant of the backtracking line search.
-ARMIJO = 1e-4
-
-
-def retract(P: np.ndarray, on_sphere: np.ndarray):
-    """``P`` with the rows ``on_sphere`` put on the unit sphere (``x = p / |p|``), and their lengths."""
-    norm = np.linalg.norm(P[on_sphere], axis=1, keepdims=True)
-    X = P.copy()
-    X[on_sphere] = P[on_sphere] / norm
-    return X, norm
-
-
-def pull_back(G: np.ndarray, X: np.ndarray, on_sphere: np.ndarray, norm: np.ndarray) -> np.ndarray:
-    """A gradient in ``x`` as one in ``p`` on the retracted rows (``dx/dp = (I - x x^T) / |p|``), in place."""
-    q, gb = X[on_sphere], G[on_sphere]
-    G[on_sphere] = (gb - (gb * q).sum(axis=1, keepdims=True) * q) / norm
-    return G
 
 
 def _tet_volumes(X: np.ndarray, TT: np.ndarray):
@@ -98,8 +78,8 @@ def _tet_gradient(n: int, rows: np.ndarray, grads, dv: np.ndarray) -> np.ndarray
     return G
 
 
-#: Tets per chunk of the threaded energy evaluation (chunks run on a thread pool: NumPy releases the
-#: GIL in its loops; measured on 2 cores at 105K tets: 20 ms serial, 8 ms in two chunks).
+#: Tets per chunk of the threaded energy evaluation (chunks run on a thread pool: NumPy releases the GIL in its
+#: loops; docs/decisions.md D14).
 CHUNK_TETS = 25_000
 
 
@@ -253,131 +233,10 @@ class BarrierVolumeEnergy:
         return E, pull_back(G, X, self.boundary, norm).ravel()
 
 
-def preconditioned_lbfgs(fun, x: np.ndarray, precond, *, iterations: int, memory: int = 10,
-                         rel_tolerance: float = 1e-6, first_step: float = 1e-2, damp=None, callback=None,
-                         refresh=None):
-    """Minimise ``fun`` from the admissible ``x`` by L-BFGS in the metric ``precond`` (an SPD inverse).
-
-    Parameters
-    ----------
-    fun : callable
-        ``fun(x) -> (E, gradient)``, or ``(inf, None)`` where ``x`` is not admissible.
-    x : (N,) float array
-        Admissible start.
-    precond : callable
-        ``precond(v) -> K^-1 v`` for the flat (N,) vectors.
-    iterations, memory : int
-        Iteration cap and the number of kept pairs.
-    rel_tolerance : float
-        Stop when an iteration lowers ``E`` by less than this share of it.
-    first_step : float
-        Largest coordinate move of the first (unscaled) step.
-    damp : callable, optional
-        ``damp(x, step) -> step``: shortens a trial step locally, where ``x + step`` would not be
-        admissible, before the line search tests it (the pair then holds the damped step).
-    callback : callable, optional
-        ``callback(iteration, x, E)`` after each iteration; a true return value stops the iterations.
-    refresh : callable, optional
-        ``refresh(iteration, x) -> precond or None``: a new metric for the iterations from ``x`` on (the
-        kept ``K^-1 y`` are recomputed in it).
-
-    Returns
-    -------
-    x : (N,) float array
-    info : dict
-        ``iterations``, ``energy_before``, ``energy_after``, ``stopped`` (why).
-
-    Notes
-    -----
-    The two-loop recursion with ``H0 = gamma K^-1`` needs ``K^-1 q`` of the first loop's result
-    ``q = g - sum a_i y_i``; with ``K^-1 g`` computed once per iteration and ``K^-1 y_i`` kept with
-    each pair it is ``K^-1 g - sum a_i K^-1 y_i``: one metric solve per iteration.
-    ``gamma = s^T y / y^T K^-1 y`` of the newest pair. A backtracking line search (Armijo) halves the
-    step until it is admissible and decreases ``E``.
-    """
-    E, g = fun(x)
-    info = {"iterations": 0, "energy_before": E, "energy_after": E, "stopped": "iterations"}
-    if not np.isfinite(E):
-        info["stopped"] = "inadmissible start"
-        return x, info
-    Kg = precond(g)
-    S, Y, KY = [], [], []
-    gamma = None
-    for it in range(iterations):
-        q = g.copy()
-        r = Kg.copy()
-        alphas = []
-        for s, y, ky in zip(reversed(S), reversed(Y), reversed(KY)):
-            a = (s @ q) / (y @ s)
-            alphas.append(a)
-            q -= a * y
-            r -= a * ky
-        r *= gamma if gamma is not None else first_step / max(np.abs(r).max(), 1e-300)
-        for (s, y), a in zip(zip(S, Y), reversed(alphas)):
-            r += s * (a - (y @ r) / (y @ s))
-        d = -r
-        slope = d @ g
-        if not slope < 0:  # lost descent (rounding): restart from the preconditioned gradient
-            S, Y, KY = [], [], []
-            d = -Kg * (first_step / max(np.abs(Kg).max(), 1e-300))
-            slope = d @ g
-        t = 1.0
-        while t > 1e-10:
-            step = t * d
-            decrease = t * slope
-            if damp is not None:
-                step = damp(x, step)
-                decrease = step @ g
-                if not decrease < 0:
-                    t *= 0.5
-                    continue
-            xn = x + step
-            En, gn = fun(xn)
-            if np.isfinite(En) and En <= E + ARMIJO * decrease:
-                break
-            t *= 0.5
-        else:
-            info["stopped"] = "no admissible decrease"
-            break
-        Kgn = precond(gn)
-        s, y = xn - x, gn - g
-        sy = s @ y
-        if sy > 0:
-            ky = Kgn - Kg
-            S.append(s)
-            Y.append(y)
-            KY.append(ky)
-            gamma = sy / (y @ ky)
-            if len(S) > memory:
-                S.pop(0)
-                Y.pop(0)
-                KY.pop(0)
-        gain = (E - En) / max(abs(E), 1e-300)
-        x, E, g, Kg = xn, En, gn, Kgn
-        info["iterations"] = it + 1
-        advance()
-        if refresh is not None:
-            fresh = refresh(it + 1, x)
-            if fresh is not None:
-                precond = fresh
-                Kg = precond(g)
-                KY = [precond(y) for y in Y]
-                if Y:
-                    gamma = (S[-1] @ Y[-1]) / (Y[-1] @ KY[-1])
-        if callback is not None and callback(it + 1, x, E):
-            info["stopped"] = "callback"
-            break
-        if gain < rel_tolerance:
-            info["stopped"] = "converged"
-            break
-    info["energy_after"] = E
-    return x, info
-
-
 def _local_damping(T, faces, boundary):
     """``damp(x, step)`` for :func:`preconditioned_lbfgs`: the step shortened where it inverts tets or folds faces."""
-    from ..bijectivity import face_dets
-    from ..tetlaplacian import tet_volumes
+    from ..solid.laplacian import tet_volumes
+    from ..surface.bijectivity import face_dets
     from .gauss_newton import damp_until_valid, vertex_element_incidence
 
     T = np.asarray(T, dtype=np.int64)
@@ -395,34 +254,23 @@ def _local_damping(T, faces, boundary):
     return damp
 
 
-#: The star phase of :func:`refine_ball_lbfgs`: the star term in this form, the tet term at this weight (the
-#: star term has weight 1). Measured against the ``"log"`` form at 0.1 (the phase of the previous release),
-#: D (6.1): spot_tet 0.0040 -> 0.0012, the 12^3 cube 0.0016 -> 0.0004, fTetWild's solids of fandisk
-#: 0.0080 -> 0.0024, max_planck_18k 0.0021 -> 0.0006, bimba_50k 0.0040 -> 0.0013; the 1M-tet cube, 8 star
-#: iterations after 7 of (4.20): 0.0036 (0.0048). The per-tet stretch factors spread a little more
-#: (spot_tet: SD of sigma 0.104 -> 0.116, 1st-99th percentile 0.82-1.27 -> 0.80-1.30): the star term does
-#: not see single tets. A tet weight of 0.003 halves D again on the small solids but widens the spread
-#: (bimba: 99th percentile of sigma 1.60 -> 1.84).
+#: The star phase of :func:`refine_ball_lbfgs`: the star term in this form, the tet term at this weight (the star
+#: term has weight 1): a lower D (6.1) than the ``"log"`` form at 0.1, the per-tet stretch factors a little wider
+#: (docs/decisions.md D14).
 STAR_TET_WEIGHT = 0.01
 STAR_FORM = "geometric"
 #: ... unless it stalls: where the first :data:`STAR_PROBE_ITERATIONS` iterations lowered D by less than
-#: :data:`STAR_PROBE_GAIN` of it (steps refused because a tet would invert: the weak tet term is a weak
-#: barrier), the phase goes on in the ``"log"`` form with the tet term at :data:`STAR_FALLBACK_TET_WEIGHT`.
-#: Measured in the ``"ratio"`` form, the same with ``"geometric"``: octopus_low_tet and fTetWild's solid of
-#: bunny_7k stall (bunny: D 0.0302 -> 0.0300 in 5 iterations, 0.0286 after 134, against 0.0163 in the
-#: ``"log"`` form; with this fallback 0.0130; octopus 0.2943 against 0.2405). After a very wide untangling
-#: (``robust_star``) the whole phase runs in the ``"log"`` form: the solids of brain_25k and knight_1k do not
-#: stall but end higher (brain 0.0955 geometric, 0.0935 ratio, against 0.0792; knight 0.0904 ratio against
-#: 0.0512).
+#: :data:`STAR_PROBE_GAIN` of it (steps refused because a tet would invert: the weak tet term is a weak barrier),
+#: the phase goes on in the ``"log"`` form with the tet term at :data:`STAR_FALLBACK_TET_WEIGHT`; after a very wide
+#: untangling (``robust_star``) the whole phase runs in that form (docs/decisions.md D14).
 STAR_PROBE_ITERATIONS = 5
 STAR_PROBE_GAIN = 0.05
 STAR_FALLBACK_FORM = "log"
 STAR_FALLBACK_TET_WEIGHT = 0.1
 
 
-#: A phase of :func:`refine_ball_lbfgs` given ``extend > 1`` goes on past its ``iterations`` while its energy
-#: falls by at least :data:`PROGRESS_GAIN` over the last :data:`PROGRESS_WINDOW` iterations
-#: (docs/decisions.md D8: body_gca90_20k_tet D 0.0205 at 2 %, 0.0100 at 0.5 %).
+#: A phase of :func:`refine_ball_lbfgs` given ``extend > 1`` goes on past its ``iterations`` while its energy falls
+#: by at least :data:`PROGRESS_GAIN` over the last :data:`PROGRESS_WINDOW` iterations (docs/decisions.md D8).
 PROGRESS_WINDOW = 20
 PROGRESS_GAIN = 0.005
 
@@ -508,7 +356,7 @@ def refine_ball_lbfgs(U: np.ndarray, T: np.ndarray, boundary: np.ndarray, faces:
     T, boundary, faces, vol_share, face_share
         As in :class:`BarrierVolumeEnergy`.
     precond : callable
-        ``K^-1`` of the metric on (n, 3) arrays (:meth:`meshparam.solvers.DirichletSolver.preconditioner`
+        ``K^-1`` of the metric on (n, 3) arrays (:meth:`meshparam.linalg.solvers.DirichletSolver.preconditioner`
         of the shifted Laplacian).
     iterations : int
         L-BFGS iterations on the tet energy.

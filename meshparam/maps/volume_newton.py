@@ -19,12 +19,11 @@ import logging
 
 import numpy as np
 
-from ..solvers import SolverName
-from ..tetlaplacian import TetLaplacianPattern, tet_cotangent_edge_weights, tet_volumes
-from ..bijectivity import face_dets
+from ..linalg.solvers import SolverName
+from ..solid.laplacian import TetLaplacianPattern, tet_cotangent_edge_weights, tet_volumes
+from ..surface.bijectivity import face_dets
 from .area_newton import tangent_frames
-from .gauss_newton import (CLIP_START, BlockSystem, damp_until_valid, descend, element_gradient,
-                           vertex_element_incidence)
+from .gauss_newton import CLIP_START, BlockSystem, damp_until_valid, descend, element_gradient, vertex_element_incidence
 
 log = logging.getLogger(__name__)
 
