@@ -1,6 +1,7 @@
 """Bijectivity check (App. B.1) and repair (App. B.2, with growing regions) of sphere maps."""
 from __future__ import annotations
 
+import hashlib
 import logging
 
 import numpy as np
@@ -169,6 +170,7 @@ def repair_sphere_folds(V: np.ndarray, F: np.ndarray, U: np.ndarray, *, orientat
     adj.data[:] = 1.0
     vf = sp.csr_matrix((np.ones(F.size), (F.ravel(), np.repeat(np.arange(len(F)), 3))), shape=(n, len(F)))
     rings, stalled = 1, 0
+    failed = set()  # regions whose re-solve did not help, with the positions it started from
     for rnd in range(max_rounds):
         free = np.zeros(n, dtype=bool)
         free[F[folded].ravel()] = True
@@ -188,11 +190,15 @@ def repair_sphere_folds(V: np.ndarray, F: np.ndarray, U: np.ndarray, *, orientat
             before = int(is_folded[faces].sum())
             if before == 0:
                 continue
+            rows = A[I]
+            B = np.setdiff1d(rows.indices, I)
+            # the same region from the same positions gives the same result: a failure is not repeated
+            key = hashlib.blake2b(b"".join(a.tobytes() for a in (I, B, U[I], U[B])), digest_size=16).digest()
+            if key in failed:
+                continue
             centre = U[I].mean(axis=0)
             norm = np.linalg.norm(centre)
             R = _rotation_to_south(centre / norm) if norm > 1e-12 else np.eye(3)
-            rows = A[I]
-            B = np.setdiff1d(rows.indices, I)
             hB = stereographic(U[B] @ R.T)
             rhs = -(rows[:, B] @ np.column_stack([hB.real, hB.imag]))
             sol = spla.splu(rows[:, I].tocsc()).solve(rhs)
@@ -208,7 +214,11 @@ def repair_sphere_folds(V: np.ndarray, F: np.ndarray, U: np.ndarray, *, orientat
             if after < before:
                 U[I] = trial[I]
                 improved = True
+            else:
+                failed.add(key)
         new_folded = folded_faces(U, F, orientation=orientation)
+        log.debug("repair round %d: %d regions, %d free vertices, %d -> %d folds", rnd, ncomp, I_all.size,
+                  folded.size, new_folded.size)
         if not improved or new_folded.size >= folded.size:
             rings += 1
             stalled += 1
