@@ -113,3 +113,16 @@ def test_the_stages_in_sequence_are_the_map(solid):
     np.testing.assert_allclose(g, whole.U, atol=1e-12)
     assert history == pytest.approx(whole.energy_history, rel=1e-12)
     assert steps["lbfgs"] is not None and not inverted_tet_mask(g, s.T).any()
+
+
+def test_a_boundary_map_packed_into_a_cap_is_refused_with_exit_3(solid):
+    from meshparam.errors import NotRepresentableError
+
+    sphere, X = ball.boundary_map(solid, _plan(solid))  # a good one passes
+    Fb_local = np.searchsorted(solid.boundary, solid.Fb)
+    ball._check_boundary_image(solid, X[solid.boundary], Fb_local)
+    cap = X[solid.boundary] * [0.05, 0.05, 1.0] + [0.0, 0.0, 2.0]  # every point near the north pole
+    cap /= np.linalg.norm(cap, axis=1, keepdims=True)
+    with pytest.raises(NotRepresentableError, match="no ball map fits its boundary map") as err:
+        ball._check_boundary_image(solid, cap, Fb_local)
+    assert err.value.exit_code == 3

@@ -19,7 +19,7 @@ from typing import Literal
 
 import numpy as np
 
-from ..errors import MeshValidationError
+from ..errors import MeshValidationError, NotRepresentableError
 from ..geometry import face_areas
 from ..linalg.amg import RTOL as AMG_RTOL
 from ..linalg.amg import AMGDirichletSolver, amg_available
@@ -29,7 +29,7 @@ from ..progress import advance, stage
 from ..solid.bijectivity import inverted_tet_mask, tet_volume_metrics
 from ..solid.laplacian import TetLaplacianPattern, tet_volumes
 from ..surface.bijectivity import folded_faces
-from .common import check_ball_image, check_finite, pick_backend
+from .common import COLLAPSED_FRACTION, check_ball_image, check_finite, pick_backend
 from .equiareal import spherical_area_preserving_map_result
 from .result import MapResult, public_maps
 from .untangle import polish_ball_map, untangle_ball_map, untangle_cap_tets
@@ -399,9 +399,28 @@ def boundary_map(solid: Solid, plan: _Plan, *, boundary_method: str = "refined",
             solid.Vn[solid.boundary], Fb_local, method=boundary_method, **options, descent=False,
             solver="auto" if solver == "amg" else solver, backend=backend, validate=False,
             name=f"{solid.name} (boundary)")
+    _check_boundary_image(solid, sphere.U, Fb_local)
     X = np.zeros((solid.n, 3))
     X[solid.boundary] = sphere.U
     return sphere, X
+
+
+def _check_boundary_image(solid: Solid, Ub: np.ndarray, Fb_local: np.ndarray) -> None:
+    """:class:`~meshparam.errors.NotRepresentableError` (exit 3) where the boundary map's inscribed polyhedron,
+    which every ball map with that boundary fills, encloses less than ``COLLAPSED_FRACTION`` of the ball: an
+    equiareal boundary map of a surface whose area a few faces hold (a spike) packs the other vertices into
+    a small cap, and the interior has no room left."""
+    a, b, c = (Ub[Fb_local[:, k]] for k in range(3))
+    enclosed = abs(float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum()) / 6.0)
+    if enclosed > COLLAPSED_FRACTION * 4.0 * np.pi / 3.0:
+        return
+    areas = face_areas(solid.Vn, solid.Fb)
+    top = np.sort(areas)[::-1]
+    k = max(1, int(np.ceil(0.01 * top.size)))
+    raise NotRepresentableError(
+        f"{solid.name}: no ball map fits its boundary map: the equiareal map of its boundary encloses {enclosed:.3g} "
+        f"of the ball's {4 * np.pi / 3:.4g}, as its largest {k} faces (1 %) hold {top[:k].sum() / top.sum():.0%} of "
+        "its area (a spike or a sheet far from the rest)")
 
 
 def cap_tets(solid: Solid, X: np.ndarray):
