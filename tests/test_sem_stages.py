@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from meshparam.backends import get_backend
+from meshparam.geometry import face_areas
 from meshparam.maps import equiareal as sem
 from meshparam.maps.area_newton import normalized_stretch_energy
 from meshparam.maps.common import prepare_surface
@@ -14,10 +15,21 @@ from meshparam.surface.resample import icosphere
 
 def _run(V, F):
     V, F, Vn, orientation = prepare_surface(V, F, validate=True, name="egg")
-    from meshparam.geometry import face_areas
-
     return sem._Run("egg", V, F, Vn, orientation, face_areas(Vn, F), get_backend("numpy"), "scipy",
                     timings={})
+
+
+#: The refined map's defaults (sem._spherical_area_preserving_map).
+_GN = dict(max_iterations=10, regularization=1e-2, area_tolerance=0.008, solver="scipy")
+
+
+def _warm_up(run):
+    """The fold-free start and its fold-free (4.10) warm-up, as the refined map runs them."""
+    start = sem.fold_free_start(run, sem.conformal_start(run, 2), 2)
+    U, n_sem = sem.sem_iterations(run.Vn, run.F, run.pattern, run.dsolver, start, source_areas=run.source_areas,
+                                  orientation=run.orientation, max_iterations=3, tolerance=1e-6, radius=1.2,
+                                  stop_on_fold=True, history=run.history, backend=run.be)
+    return start, U, n_sem
 
 
 @pytest.fixture(scope="module")
@@ -49,12 +61,9 @@ def test_fold_free_start_repairs_a_folded_start(egg):
 
 def test_candidates_and_descent_lower_the_sd(egg):
     run = _run(*egg)
-    start = sem.fold_free_start(run, sem.conformal_start(run, 2), 2)
-    U, n_sem = sem.sem_iterations(run.Vn, run.F, run.pattern, run.dsolver, start, source_areas=run.source_areas,
-                                  orientation=run.orientation, max_iterations=3, tolerance=1e-6, radius=1.2,
-                                  stop_on_fold=True, history=run.history, backend=run.be)
+    start, U, n_sem = _warm_up(run)
     sd0 = float(area_ratios(run.Vn, run.F, U).std())
-    gn = dict(max_iterations=10, regularization=1e-2, area_tolerance=0.008, solver="scipy", stats=run.stats)
+    gn = _GN | {"stats": run.stats}
     X, _, _, sd = sem.gauss_newton_candidates(run, U, n_sem, start, gn=gn, area_tolerance=0.008,
                                               warmup_stall=0.005, tolerance=1e-6, radius=1.2)
     assert sd == pytest.approx(float(area_ratios(run.Vn, run.F, X).std()), rel=1e-12)
@@ -69,11 +78,8 @@ def test_the_stages_in_sequence_are_the_map(egg):
     V, F = egg
     whole = sem.spherical_area_preserving_map_result(V, F, solver="scipy", backend="numpy")
     run = _run(V, F)
-    start = sem.fold_free_start(run, sem.conformal_start(run, 2), 2)
-    U, n_sem = sem.sem_iterations(run.Vn, run.F, run.pattern, run.dsolver, start, source_areas=run.source_areas,
-                                  orientation=run.orientation, max_iterations=3, tolerance=1e-6, radius=1.2,
-                                  stop_on_fold=True, history=run.history, backend=run.be)
-    gn = dict(max_iterations=10, regularization=1e-2, area_tolerance=0.008, solver="scipy", stats=run.stats)
+    start, U, n_sem = _warm_up(run)
+    gn = _GN | {"stats": run.stats}
     U, _, _, sd = sem.gauss_newton_candidates(run, U, n_sem, start, gn=gn, area_tolerance=0.008,
                                               warmup_stall=0.005, tolerance=1e-6, radius=1.2)
     if sd > sem.DESCENT_START * 0.008:

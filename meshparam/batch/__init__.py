@@ -24,7 +24,7 @@ from pathlib import Path
 
 from .child import RUNNING_DIR, _remove_empty_folders, run_mesh
 from .errors import BatchEngineError, BatchUsageError
-from .inputs import MANIFEST_FORMATS, _inside, collect_inputs, file_sha256, parse_size
+from .inputs import MANIFEST_FORMATS, collect_inputs, file_sha256, inside, parse_size
 from .jobs import JOBS, Job, make_job, option_flags
 from .summary import CORE_COLUMNS, _finished_rows, exit_code, summary_frame, write_summary
 
@@ -105,7 +105,7 @@ def _plan(job: Job, inputs, outdir: Path, *, timeout, memory_limit):
                                       f"{str(outdir / target)!r}; rename one or batch them separately")
             owners[key] = src
         out, report = outdir / out_rel, outdir / report_rel
-        if not _inside(out, root) or not _inside(report, root):
+        if not inside(out, root) or not inside(report, root):
             raise BatchUsageError(f"{str(src)!r}: its output {str(out)!r} resolves outside --out {str(outdir)!r}")
         tasks.append({"index": i, "input": str(src.resolve()), "relative": str(rel), "output": str(out),
                       "report": str(report), "job": job.name, "signature": job.signature(),

@@ -14,7 +14,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from .inputs import _inside, file_sha256
+from .inputs import file_sha256, inside
 
 #: Statuses of a row, by the child's exit code (others: timeout, memory_limit, crashed, worker_died).
 EXIT_STATUS = {0: "ok", 1: "bug", 2: "usage_error", 3: "rejected", 4: "backend_unavailable", 130: "interrupted"}
@@ -147,7 +147,7 @@ def _clean_partial(targets) -> None:
 def _remove_empty_folders(folder: Path, outdir: Path) -> None:
     """Remove ``folder`` and its parents up to (not including) ``outdir`` while they are empty."""
     folder, outdir = folder.resolve(), outdir.resolve()
-    while folder != outdir and _inside(folder, outdir):
+    while folder != outdir and inside(folder, outdir):
         try:
             folder.rmdir()
         except OSError:

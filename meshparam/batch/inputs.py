@@ -15,7 +15,7 @@ from .errors import BatchUsageError
 MANIFEST_FORMATS = (".txt", ".lst", ".csv")
 
 
-def _inside(path: Path, folder: Path) -> bool:
+def inside(path: Path, folder: Path) -> bool:
     try:
         path.resolve().relative_to(folder.resolve())
         return True
@@ -28,7 +28,7 @@ def _walk(folder: Path, extensions, skip: Path | None):
     found = []
     for root, dirs, files in os.walk(folder):
         rootp = Path(root)
-        dirs[:] = sorted(d for d in dirs if not d.startswith(".") and not (skip and _inside(rootp / d, skip)))
+        dirs[:] = sorted(d for d in dirs if not d.startswith(".") and not (skip and inside(rootp / d, skip)))
         found += [rootp / f for f in sorted(files) if not f.startswith(".") and Path(f).suffix.lower() in extensions]
     return found
 
@@ -99,7 +99,7 @@ def collect_inputs(inputs, extensions, *, skip: Path | None = None) -> list[tupl
             files = []
             for match in sorted(glob.glob(arg, recursive=True)):
                 m = Path(match)
-                if skip is not None and _inside(m, skip):
+                if skip is not None and inside(m, skip):
                     continue
                 if m.is_dir():
                     files += _walk(m, extensions, skip)

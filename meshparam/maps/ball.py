@@ -20,7 +20,7 @@ from typing import Literal
 import numpy as np
 
 from ..errors import MeshValidationError, NotRepresentableError
-from ..geometry import face_areas
+from ..geometry import face_areas, signed_volume
 from ..linalg.amg import RTOL as AMG_RTOL
 from ..linalg.amg import AMGDirichletSolver, amg_available
 from ..linalg.solvers import DirichletSolver, SolverName
@@ -410,8 +410,7 @@ def _check_boundary_image(solid: Solid, Ub: np.ndarray, Fb_local: np.ndarray) ->
     which every ball map with that boundary fills, encloses less than ``COLLAPSED_FRACTION`` of the ball: an
     equiareal boundary map of a surface whose area a few faces hold (a spike) packs the other vertices into
     a small cap, and the interior has no room left."""
-    a, b, c = (Ub[Fb_local[:, k]] for k in range(3))
-    enclosed = abs(float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum()) / 6.0)
+    enclosed = abs(signed_volume(Ub, Fb_local))
     if enclosed > COLLAPSED_FRACTION * 4.0 * np.pi / 3.0:
         return
     areas = face_areas(solid.Vn, solid.Fb)

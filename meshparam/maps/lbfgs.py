@@ -4,13 +4,9 @@ the unit sphere that lets boundary vertices glide on it: the optimizer of the ba
 """
 from __future__ import annotations
 
-import logging
-
 import numpy as np
 
 from ..progress import advance
-
-log = logging.getLogger(__name__)
 
 __all__ = ["preconditioned_lbfgs", "retract", "pull_back", "ARMIJO"]
 
