@@ -83,9 +83,9 @@ def test_large_solids_use_amg_and_skip_the_gauss_newton_stage(monkeypatch):
 
 
 def test_mid_size_solids_get_the_lbfgs_with_an_amg_metric(monkeypatch):
-    # between AMG_METRIC_VERTICES and LBFGS_LARGE_VERTICES the refined map keeps its L-BFGS, with AMG
+    # between AMG_METRIC_INTERIOR interior vertices and LBFGS_LARGE_VERTICES the refined map keeps its L-BFGS, with AMG
     # for the harmonic map and an AMG V-cycle as the metric (lowered thresholds on a small solid)
-    monkeypatch.setattr(ball, "AMG_METRIC_VERTICES", 100)
+    monkeypatch.setattr(ball, "AMG_METRIC_INTERIOR", 50)
     V, T = ball_grid(6)
     E = V * np.array([1.0, 1.4, 1.8]) + 0.1 * np.sin(2 * V)
     paper = ball.ball_volume_preserving_map_result(E, T, method="paper").metrics

@@ -63,10 +63,10 @@ LARGE_STAR_ITERATIONS = 10
 #: ... that phase in the metric of the stretch Laplacian (4.17) of the last iterate of (4.20) (one AMG V-cycle), its
 #: CG stopped at this relative residual (:data:`meshparam.linalg.amg.RTOL` elsewhere; docs/decisions.md D14).
 LARGE_STAR_RTOL = 3e-4
-#: Above this many vertices (up to :data:`LBFGS_LARGE_VERTICES`) ``solver="auto"`` gives the L-BFGS methods AMG for
-#: the harmonic map and one AMG V-cycle as their metric; below it a Cholesky factor is as good and faster
-#: (docs/decisions.md D14).
-AMG_METRIC_VERTICES = 15_000
+#: Above this many interior vertices (up to :data:`LBFGS_LARGE_VERTICES` vertices in all) ``solver="auto"`` gives the
+#: L-BFGS methods AMG for the harmonic map and one AMG V-cycle as their metric; below it a Cholesky factor is as good
+#: and faster. Interior vertices, not all: a thin boundary shell adds little fill to the factor (docs/decisions.md D14).
+AMG_METRIC_INTERIOR = 12_000
 
 #: L-BFGS iterations of the refined and the fast method, as (least, most, work): see :func:`lbfgs_iteration_cap`
 #: (docs/decisions.md D14).
@@ -205,7 +205,7 @@ def _ball_volume_preserving_map(V, T, *, method: Literal["refined", "fast", "new
         As in :func:`meshparam.spherical_conformal_map`; ``backend`` also serves the boundary map.
         ``solver`` may also be ``"amg"``: the volume solves by AMG-preconditioned conjugate
         gradients (:mod:`meshparam.linalg.amg`) and an AMG V-cycle as the L-BFGS metric, which ``"auto"``
-        picks above :data:`AMG_METRIC_VERTICES` vertices for ``"refined"`` and ``"fast"`` and above
+        picks above :data:`AMG_METRIC_INTERIOR` interior vertices for ``"refined"`` and ``"fast"`` and above
         :data:`LARGE_VERTICES` for the others.
 
     Returns
@@ -431,10 +431,11 @@ def cap_tets(solid: Solid, X: np.ndarray):
 
 def _volume_solver(solid: Solid, plan: _Plan, solver: str):
     """The Dirichlet solver of the volume solves: AMG-preconditioned CG for large solids (and as the
-    L-BFGS metric above :data:`AMG_METRIC_VERTICES`), else a Cholesky factor."""
+    L-BFGS metric above :data:`AMG_METRIC_INTERIOR` interior vertices), else a Cholesky factor."""
     n = solid.n
+    interior = n - solid.boundary.size
     if solver == "amg" or (solver == "auto" and amg_available() and
-                           (plan.large or (plan.lbfgs and n > AMG_METRIC_VERTICES))):
+                           (plan.large or (plan.lbfgs and interior > AMG_METRIC_INTERIOR))):
         return AMGDirichletSolver(solid.pattern, rtol=LARGE_STAR_RTOL if plan.large_star else AMG_RTOL)
     return DirichletSolver(solid.pattern, solver=solver, ordering="metis" if n > 20_000 else "amd")
 
