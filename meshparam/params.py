@@ -144,7 +144,7 @@ SPECS: dict[str, dict[str, Option]] = {
         "radius": Option("float", _POSITIVE),
         "mobius": Option("choice", choices=("area", "angle", "none", True, False)),
         "laplacian": Option("choice", choices=("cotangent", "intrinsic_delaunay")),
-        "repair": _BOOL, "solver": _SURFACE_SOLVER, "return_result": _BOOL, **_COMMON},
+        "repair": _BOOL, "polish": _BOOL, "solver": _SURFACE_SOLVER, "return_result": _BOOL, **_COMMON},
     "spherical_area_preserving_map": {
         "method": Option("choice", choices=("refined", "paper")),
         "cem_iterations": _int(1, MAX_ITERATIONS), "sem_iterations_max": _int(0, MAX_ITERATIONS),

@@ -106,11 +106,11 @@ def test_paper_sem_is_worse_than_refined():
 
 def test_cem_energy_decreases_and_result_report():
     V, F = load("bunny_7k.off")
-    res = mp.spherical_conformal_map_result(V, F, laplacian="cotangent", mobius="none")
+    res = mp.spherical_conformal_map_result(V, F, laplacian="cotangent", mobius="none", polish=False)
     h = np.array(res.energy_history)
     # the conformal energy E_D - A of the start and the iterates: non-negative for the cotangent
     # Laplacian (E_D of a triangle is at least its area), far below the start's at the end, and the
-    # map returned is the iterate of least energy
+    # map returned is the iterate of least energy (without the angle polish, which trades it for angles)
     assert np.all(h >= -1e-9) and h.min() < 0.5 * h[0]
     from meshparam.geometry import normalize_surface
     from meshparam.maps.conformal import conformal_energy
@@ -231,9 +231,10 @@ def test_best_angle_options_on_the_icosphere_and_spot(ico3):
     assert np.abs(V @ R - res.U).max() < 5e-3 and res.metrics["angle_distortion_mean_deg"] < 0.1
     assert res.info["best_angles"] is True
     V, F = load("spot.obj")
-    base = mp.spherical_conformal_map_result(V, F, laplacian="cotangent", mobius="area")
-    idt = mp.spherical_conformal_map_result(V, F, laplacian="intrinsic_delaunay", mobius="area")
-    best = mp.spherical_conformal_map_result(V, F)  # the defaults
+    # the options compared before the angle polish, which tests/test_angle_polish.py checks
+    base = mp.spherical_conformal_map_result(V, F, laplacian="cotangent", mobius="area", polish=False)
+    idt = mp.spherical_conformal_map_result(V, F, laplacian="intrinsic_delaunay", mobius="area", polish=False)
+    best = mp.spherical_conformal_map_result(V, F, polish=False)  # the other defaults
     a = [r.metrics["angle_distortion_mean_deg"] for r in (base, idt, best)]
     assert a[2] < a[1] <= a[0] and a[2] < a[0] - 0.05
     for r in (idt, best):

@@ -13,6 +13,7 @@ from ..params import check_options
 from ..progress import stage
 from ..surface.bijectivity import folded_faces, repair_sphere_folds
 from ..surface.laplacian import LaplacianPattern, cotangent_corner_weights, intrinsic_delaunay
+from .angle_polish import polish_angles
 from .common import (
     check_finite,
     check_sphere_image,
@@ -212,7 +213,7 @@ def _fold_free_fallback(V, F, Vn, orientation, U, left, repaired, *, solver, nam
 
 def _spherical_conformal_map(V, F, *, max_iterations: int = 50, tolerance: float = 1e-3, radius: float = 1.5,
                             mobius: bool | str = "angle", laplacian: str = "intrinsic_delaunay", repair: bool = True,
-                            solver: SolverName = "auto",
+                            polish: bool = True, solver: SolverName = "auto",
                             backend: str = "auto", validate: bool = True, name: str = "mesh",
                             return_result: bool = False):
     """Spherical conformal map of a genus-0 closed triangle mesh (CEM, Alg. 4.1 and 4.2).
@@ -246,6 +247,10 @@ def _spherical_conformal_map(V, F, *, max_iterations: int = 50, tolerance: float
         serves (4.2) only). Figures: ``docs/decisions.md``.
     repair : bool
         Unfold any folded face with :func:`meshparam.surface.bijectivity.repair_sphere_folds`.
+    polish : bool
+        Last, bring the corner angles of the fold-free map towards the mesh's own by a fold-free
+        descent of their squared differences (:mod:`meshparam.maps.angle_polish`), stopped on its
+        progress: the discrete harmonic map of (4.4) is conformal only in the limit of fine meshes.
     solver : {"auto", "cholmod", "scipy"}
         Sparse solver backend.
     backend : {"auto", "numpy", "opencl"}
@@ -320,6 +325,12 @@ def _spherical_conformal_map(V, F, *, max_iterations: int = 50, tolerance: float
             t = time.perf_counter()
             U, fallback = _fold_free_fallback(V, F, Vn, orientation, U, left, repaired, solver=solver, name=name)
             timings["fallback"] = time.perf_counter() - t
+    polished = None
+    if polish and not folded_faces(U, F, orientation=orientation).size:
+        t = time.perf_counter()
+        with stage("angle polish", unit="it"):
+            U, polished = polish_angles(Vn, F, U, orientation=orientation)
+        timings["polish"] = time.perf_counter() - t
     check_sphere_image(U, F, f"{name}: conformal map")
     timings["total"] = time.perf_counter() - t0
     if not return_result:
@@ -331,6 +342,7 @@ def _spherical_conformal_map(V, F, *, max_iterations: int = 50, tolerance: float
                     info={"backend": be.describe(), "factorizations": dsolver.factorizations,
                           "laplacian": laplacian, "mobius": mobius,
                           "best_angles": {"laplacian": laplacian, "mobius": mobius} == BEST_ANGLES,
+                          "polish": polished,
                           **({"fallback": fallback} if fallback else {})})
     res.metrics = sphere_distortion(V, F, U)
     return res
