@@ -26,6 +26,9 @@ __all__ = ["angle_energy", "polish_angles"]
 
 PROGRESS_WINDOW = 5
 PROGRESS_GAIN = 0.01
+#: Curvature pairs kept: the descent runs 5-35 iterations, and 10 pairs gave the same angles (bulldog_100k
+#: 0.9569° against 0.9565°) for twice the memory (3n doubles a vector; 0.3 GB at 1.6M faces).
+MEMORY = 5
 #: A bound for safety only: the progress stop ends the descent first.
 MAX_ITERATIONS = 2000
 
@@ -102,7 +105,7 @@ def polish_angles(V, F, U, *, orientation: float, max_iterations: int = MAX_ITER
         return len(energies) > PROGRESS_WINDOW and E > (1.0 - PROGRESS_GAIN) * energies[-1 - PROGRESS_WINDOW]
 
     x, info = preconditioned_lbfgs(fun, U.ravel(), lambda v: precondition(v.reshape(n, 3)).ravel(),
-                                   iterations=max_iterations, rel_tolerance=0.0, callback=progress)
+                                   iterations=max_iterations, memory=MEMORY, rel_tolerance=0.0, callback=progress)
     info = {k: info[k] for k in ("iterations", "energy_before", "energy_after", "stopped")}
     if info["iterations"] == 0:
         return U, info

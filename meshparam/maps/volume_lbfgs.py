@@ -275,6 +275,30 @@ PROGRESS_WINDOW = 20
 PROGRESS_GAIN = 0.005
 
 
+#: The tet phase of :func:`refine_ball_lbfgs` also stops once the total volume distortion (6.1) fell by less than
+#: :data:`DISTORTION_GAIN` of it over the last :data:`DISTORTION_WINDOW` iterations (measured every
+#: :data:`DISTORTION_EVERY`): the figure the map is judged by has stopped moving there, and the star phase, which
+#: lowers it, comes next (docs/decisions.md D19).
+DISTORTION_WINDOW = 20
+DISTORTION_EVERY = 10
+DISTORTION_GAIN = 0.01
+
+
+def _distortion_stop(energy):
+    """``stop(it, x)``: true once (6.1) at ``x`` (``energy.distortion``) is above ``1 - DISTORTION_GAIN`` times
+    its value :data:`DISTORTION_WINDOW` iterations before (checked every :data:`DISTORTION_EVERY` iterations)."""
+    history = []
+    back = DISTORTION_WINDOW // DISTORTION_EVERY
+
+    def stop(it, x):
+        if it % DISTORTION_EVERY:
+            return False
+        history.append(energy.distortion(x))
+        return len(history) > back and history[-1] > (1.0 - DISTORTION_GAIN) * history[-1 - back]
+
+    return stop
+
+
 def _progress_stop(minimum: int):
     """``stop(it, E)``: true from iteration ``minimum`` on once ``E`` fell by less than :data:`PROGRESS_GAIN`
     over the last :data:`PROGRESS_WINDOW` iterations."""
@@ -359,7 +383,7 @@ def refine_ball_lbfgs(U: np.ndarray, T: np.ndarray, boundary: np.ndarray, faces:
         ``K^-1`` of the metric on (n, 3) arrays (:meth:`meshparam.linalg.solvers.DirichletSolver.preconditioner`
         of the shifted Laplacian).
     iterations : int
-        L-BFGS iterations on the tet energy.
+        L-BFGS iterations on the tet energy (fewer where (6.1) stops falling: :data:`DISTORTION_GAIN`).
     star_iterations : int
         Then L-BFGS iterations on the vertex-star energy (``star_weight=1``, ``star_form=``
         :data:`STAR_FORM`, ``tet_weight=`` :data:`STAR_TET_WEIGHT` in :class:`BarrierVolumeEnergy`), in the
@@ -414,10 +438,10 @@ def refine_ball_lbfgs(U: np.ndarray, T: np.ndarray, boundary: np.ndarray, faces:
                                      executor=executor)
         info = {"iterations": 0, "energy_before": None, "energy_after": None, "stopped": "not run"}
         if iterations > 0:
-            progress = _progress_stop(iterations)
+            progress, stalled = _progress_stop(iterations), _distortion_stop(energy)
             x, info = preconditioned_lbfgs(energy, x, metric, iterations=extend * iterations, memory=memory,
                                            rel_tolerance=rel_tolerance, damp=damp, refresh=refresh,
-                                           callback=lambda it, xi, E: progress(it, E))
+                                           callback=lambda it, xi, E: progress(it, E) | stalled(it, xi))
         info["evaluations"] = energy.evaluations
         if star_iterations > 0:
             x, info["star"] = _star_phase(x, T, faces, boundary, vol_share, face_share, metric, executor,
