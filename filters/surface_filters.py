@@ -207,7 +207,7 @@ def generate_spherical_conformal_parametrization(ctx, *, max_iterations: Annotat
                                                  radius: Annotated[float, _cem_range("radius")] = 1.5,
                                                  mobius: Literal["angle", "area", "none"] = "angle",
                                                  laplacian: Literal["intrinsic_delaunay", "cotangent"] = "intrinsic_delaunay",
-                                                 repair: bool = True, solver: Solver = "auto",
+                                                 repair: bool = True, polish: bool = True, solver: Solver = "auto",
                                                  backend: Backend = "auto") -> dict:
     """Map the current closed genus-0 surface onto the unit sphere, conformally (CEM, Alg. 4.1, 4.2).
 
@@ -233,6 +233,9 @@ def generate_spherical_conformal_parametrization(ctx, *, max_iterations: Annotat
         cotangent Laplacian (4.2) of the mesh's own edges, as in the paper.
     repair : bool, default True
         Unfold any folded face (App. B.2).
+    polish : bool, default True
+        Last, bring the corner angles towards the mesh's own by a fold-free descent (lower angle
+        distortion than the harmonic map of (4.4)).
     solver : {'auto', 'cholmod', 'scipy'}, default 'auto'
         Sparse solver.
     backend : {'auto', 'numpy', 'opencl'}, default 'auto'
@@ -256,7 +259,7 @@ def generate_spherical_conformal_parametrization(ctx, *, max_iterations: Annotat
     V, F = ctx.arrays()
     res = spherical_conformal_map_result(V, F, max_iterations=max_iterations, tolerance=tolerance, radius=radius,
                                   mobius=mobius, laplacian=laplacian,
-                                  repair=repair, solver=solver, backend=backend, validate=False,
+                                  repair=repair, polish=polish, solver=solver, backend=backend, validate=False,
                                   name=ctx.label)
     return _add_sphere_layer(ctx, res, "spherical conformal")
 

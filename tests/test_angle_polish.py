@@ -92,9 +92,12 @@ def test_cem_ends_with_lower_angle_distortion_fold_free(name):
     assert polished.metrics["angle_distortion_mean_deg"] < 0.99 * plain.metrics["angle_distortion_mean_deg"]
 
 
-def test_a_mesh_where_the_descent_stalls_keeps_its_map_fold_free():
-    # knight_1k: the repaired harmonic map has faces at the edge of folding; the line search stops early
+def test_faces_at_the_edge_of_folding_do_not_stop_the_descent():
+    # knight_1k: the repaired harmonic map has faces at the edge of folding; without the local damping of the
+    # trial steps every step folds one of them and the descent stopped after 6 iterations at 0.998x
     V, F = load("knight_1k.off")
+    plain = mp.spherical_conformal_map_result(V, F, polish=False)
     res = mp.spherical_conformal_map_result(V, F)
     assert res.metrics["folded_faces"] == 0
     assert res.info["polish"]["energy_after"] <= res.info["polish"]["energy_before"]
+    assert res.metrics["angle_distortion_mean_deg"] < 0.97 * plain.metrics["angle_distortion_mean_deg"]

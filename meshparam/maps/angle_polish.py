@@ -8,7 +8,9 @@ in the limit of fine meshes; the figure a conformal map is judged by is the corn
 
 ``theta_i`` the angles of the mesh and ``theta'_i`` those of the image's flat triangles, by the
 preconditioned L-BFGS of :mod:`meshparam.maps.lbfgs` in the sphere's radial chart. A trial step that
-folds a face (App. B.1) is refused by the line search, so the map stays fold-free. The metric is the
+would fold a face (App. B.1) is first shortened at that face's vertices only
+(:func:`meshparam.maps.gauss_newton.damp_until_valid`: faces at the edge of folding would otherwise bound every
+step), and a step that still folds one is refused by the line search, so the map stays fold-free. The metric is the
 graph Laplacian weighted by each face's inverse image area (the scale of its angles' curvature). The
 descent stops on measured progress: once :data:`PROGRESS_WINDOW` iterations lower ``E`` by less than
 :data:`PROGRESS_GAIN` of it.
@@ -19,7 +21,9 @@ import numpy as np
 
 from ..geometry import corner_angles, corner_edges, cross_columns, dot_columns, element_columns, face_areas
 from ..progress import advance
+from ..surface.bijectivity import face_dets
 from .area_lbfgs import _laplacian, _Preconditioner, corner_incidence
+from .gauss_newton import damp_until_valid, vertex_element_incidence
 from .lbfgs import preconditioned_lbfgs
 
 __all__ = ["angle_energy", "polish_angles"]
@@ -104,7 +108,17 @@ def polish_angles(V, F, U, *, orientation: float, max_iterations: int = MAX_ITER
         energies.append(E)
         return len(energies) > PROGRESS_WINDOW and E > (1.0 - PROGRESS_GAIN) * energies[-1 - PROGRESS_WINDOW]
 
-    x, info = preconditioned_lbfgs(fun, U.ravel(), lambda v: precondition(v.reshape(n, 3)).ravel(),
+    checks = [(F, lambda P, E: orientation * face_dets(P, E), vertex_element_incidence(F, n))]
+
+    def damp(x, step):
+        # a step that folds a face is shortened at that face's vertices only (the sign of det(p0, p1, p2)
+        # does not change as the rows are put back on the sphere)
+        if np.all(orientation * face_dets((x + step).reshape(n, 3), F) > 0):
+            return step
+        D, _, _ = damp_until_valid(x.reshape(n, 3), step.reshape(n, 3), checks)
+        return D.ravel()
+
+    x, info = preconditioned_lbfgs(fun, U.ravel(), lambda v: precondition(v.reshape(n, 3)).ravel(), damp=damp,
                                    iterations=max_iterations, memory=MEMORY, rel_tolerance=0.0, callback=progress)
     info = {k: info[k] for k in ("iterations", "energy_before", "energy_after", "stopped")}
     if info["iterations"] == 0:
