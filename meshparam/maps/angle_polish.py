@@ -33,6 +33,9 @@ PROGRESS_GAIN = 0.01
 #: Curvature pairs kept: the descent runs 5-35 iterations, and 10 pairs gave the same angles (bulldog_100k
 #: 0.9569° against 0.9565°) for twice the memory (3n doubles a vector; 0.3 GB at 1.6M faces).
 MEMORY = 5
+#: Rounds of the local damping of one trial step (then the line search halves it): 30 and 400 gave the same angles
+#: (cow_6k, knight_1k, max_planck_dec_11k), and a map whose every trial step folds (octopus_16k) costs half as much.
+DAMP_ROUNDS = 30
 #: A bound for safety only: the progress stop ends the descent first.
 MAX_ITERATIONS = 2000
 
@@ -115,7 +118,7 @@ def polish_angles(V, F, U, *, orientation: float, max_iterations: int = MAX_ITER
         # does not change as the rows are put back on the sphere)
         if np.all(orientation * face_dets((x + step).reshape(n, 3), F) > 0):
             return step
-        D, _, _ = damp_until_valid(x.reshape(n, 3), step.reshape(n, 3), checks)
+        D, _, _ = damp_until_valid(x.reshape(n, 3), step.reshape(n, 3), checks, max_rounds=DAMP_ROUNDS)
         return D.ravel()
 
     x, info = preconditioned_lbfgs(fun, U.ravel(), lambda v: precondition(v.reshape(n, 3)).ravel(), damp=damp,
