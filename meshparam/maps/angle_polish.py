@@ -24,7 +24,7 @@ from ..progress import advance
 from ..surface.bijectivity import face_dets
 from .area_lbfgs import _laplacian, _Preconditioner, corner_incidence
 from .gauss_newton import damp_until_valid, vertex_element_incidence
-from .lbfgs import preconditioned_lbfgs
+from .lbfgs import preconditioned_lbfgs, pull_back, retract
 
 __all__ = ["angle_energy", "polish_angles"]
 
@@ -92,15 +92,14 @@ def polish_angles(V, F, U, *, orientation: float, max_iterations: int = MAX_ITER
     theta = corner_angles(V, F)
     incidence = corner_incidence(F, n)
 
+    on_sphere = np.ones(n, dtype=bool)
+
     def fun(x):
-        P = x.reshape(n, 3)
-        norm = np.sqrt(np.einsum("ij,ij->i", P, P))[:, None]
-        X = P / norm
+        X, norm = retract(x.reshape(n, 3), on_sphere)
         E, G = angle_energy(X, Ft, theta, orientation, incidence)
         if G is None:
             return np.inf, None
-        G -= np.einsum("ij,ij->i", G, X)[:, None] * X  # through the radial projection: (I - x x^T) / |p|
-        return E, (G / norm).ravel()
+        return E, pull_back(G, X, on_sphere, norm).ravel()
 
     precondition = _Preconditioner("supernodal")  # factored once
     precondition.update(_laplacian(F, n, 1.0 / np.maximum(face_areas(U, F), 1e-300) / len(F)))
@@ -126,5 +125,4 @@ def polish_angles(V, F, U, *, orientation: float, max_iterations: int = MAX_ITER
     info = {k: info[k] for k in ("iterations", "energy_before", "energy_after", "stopped")}
     if info["iterations"] == 0:
         return U, info
-    X = x.reshape(n, 3)
-    return X / np.linalg.norm(X, axis=1, keepdims=True), info
+    return retract(x.reshape(n, 3), on_sphere)[0], info
