@@ -105,7 +105,7 @@ class BallVolumeGaussNewton:
         # only the blocks in a boundary vertex's row or column change (Q is the identity inside)
         Bl = blocks
         touch = np.flatnonzero(self.boundary[P.row] | self.boundary[P.col])
-        Bl[touch] = np.einsum("kpi,kpq,kqj->kij", Q[P.row[touch]], blocks[touch], Q[P.col[touch]])
+        Bl[touch] = np.matmul(np.matmul(Q[P.row[touch]].transpose(0, 2, 1), blocks[touch]), Q[P.col[touch]])
         gl = g.copy()
         gl[bidx] = np.einsum("kpi,kp->ki", Q[bidx], g[bidx])
         # the radial coordinate of boundary vertices is fixed: identity row and column
