@@ -80,3 +80,54 @@ def test_sem_goes_on_to_the_descent_where_it_stays_far_from_equiareal():
     assert bunny.info["descent_iterations"] > 0 and bunny.metrics["area_ratio_sd"] <= 2 * 0.008
     planck = mp.spherical_area_preserving_map_result(*read_surface(MESHES / "max_planck_18k.obj"))
     assert planck.info["descent_iterations"] == 0  # within 2 area_tolerance already: the stage does not run
+
+
+def test_log_area_jacobian_matches_finite_differences():
+    from meshparam.maps.area_newton import log_area_jacobian
+
+    V, F = icosphere(2)
+    U = _squeezed(V, 1.5)
+    FT = np.ascontiguousarray(F.T)
+    J, a, T1, T2 = log_area_jacobian(U, FT)
+    assert np.allclose(a, face_areas(U, F))
+    assert np.allclose((T1 * U).sum(1), 0) and np.allclose((T2 * U).sum(1), 0) and np.allclose((T1 * T2).sum(1), 0)
+    y = np.random.default_rng(2).normal(size=(len(U), 2))
+    D = T1 * y[:, :1] + T2 * y[:, 1:]  # a tangent move
+    h = 1e-7
+    fd = (np.log(face_areas(U + h * D, F)) - np.log(face_areas(U - h * D, F))) / (2 * h)
+    assert np.allclose(fd, np.einsum("tkb,tkb->t", J, y[F]), rtol=1e-5, atol=1e-7)
+
+
+def test_the_gauss_newton_metric_is_symmetric_definite_and_tangent():
+    V, F = icosphere(3)
+    U = _squeezed(V, 2.0)
+    w = face_areas(V, F) / face_areas(V, F).sum()
+    _, G, r = al.ratio_energy(U, np.ascontiguousarray(F.T), w, 1.0)
+    metric = al._GaussNewtonMetric(F, len(U))
+    metric.update(U, r)
+    rng = np.random.default_rng(3)
+    A, B = (al._tangent(rng.normal(size=U.shape), U) for _ in range(2))
+    KA, KB = metric(A), metric(B)
+    assert np.allclose((KA * U).sum(1), 0, atol=1e-12)  # tangent
+    assert np.isclose(np.vdot(B, KA), np.vdot(A, KB), rtol=1e-8)  # symmetric
+    assert np.vdot(A, KA) > 0 and np.vdot(G, metric(al._tangent(G, U))) > 0  # definite
+
+
+def test_the_gauss_newton_metric_needs_fewer_iterations_than_the_laplacian_one(monkeypatch):
+    """bunny_7k's descent in the Gauss-Newton metric against the scalar curvature Laplacian, which the descent
+    falls back on where the former is not definite: the same start, the same stop. (Not on every map: a sphere
+    squeezed towards a pole takes longer in it, docs/decisions.md D20.)"""
+    from meshparam.errors import NumericalError
+    from meshparam.surface.io import read_surface
+
+    V, F = read_surface(MESHES / "bunny_7k.off")
+    gn = mp.spherical_area_preserving_map_result(V, F)
+
+    def refuse(self, U, r):
+        raise NumericalError("refused (test)")
+
+    monkeypatch.setattr(al._GaussNewtonMetric, "update", refuse)
+    lap = mp.spherical_area_preserving_map_result(V, F)
+    for res in (gn, lap):
+        assert res.metrics["folded_faces"] == 0 and res.metrics["area_ratio_sd"] <= 2 * 0.008
+    assert 0 < gn.info["descent_iterations"] < 0.5 * lap.info["descent_iterations"]

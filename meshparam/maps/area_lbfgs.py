@@ -12,18 +12,24 @@ with ``a_t`` the chordal image areas (``A`` their sum) and ``s_t = n_t . c_t / (
 counterpart, which vanishes exactly where a face folds (App. B.1: its corners on one great circle).
 The barrier grows without bound there and the line search refuses any step that folds a face, so a
 fold-free start stays fold-free whatever the step. The vertices move in R^3 and are projected back
-onto the sphere; the directions are preconditioned by a graph Laplacian carrying the Gauss-Newton
-curvature of each face (global moves: a crushed limb expands as a whole). The iteration stops on
+onto the sphere; the directions are preconditioned by the energy's Gauss-Newton matrix in the tangent
+planes, regularised by the image's cotangent Laplacian and refreshed every :data:`REFRESH` iterations
+(global moves: a crushed limb expands as a whole; :class:`_GaussNewtonMetric`). The iteration stops on
 measured progress (:data:`PROGRESS_GAIN` over :data:`PROGRESS_WINDOW` iterations) or at ``tolerance``.
-docs/decisions.md D10 has the figures.
+docs/decisions.md D10 and D20 have the figures.
 """
 from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
 
+from ..errors import NumericalError
 from ..geometry import corner_edges, cross_columns, dot_columns, element_columns
+from ..linalg.threads import serial_blas
 from ..progress import advance
+from ..surface.laplacian import LaplacianPattern, cotangent_corner_weights
+from .area_newton import log_area_jacobian
+from .gauss_newton import BlockSystem
 
 __all__ = ["refine_area_lbfgs", "ratio_energy"]
 
@@ -32,8 +38,11 @@ BARRIER = 0.01
 PROGRESS_WINDOW = 100
 PROGRESS_GAIN = 0.01
 MEMORY = 8
-#: Iterations between refreshed preconditioners (the curvature follows the map).
-REFRESH = 10
+#: Iterations between refreshed metrics (the curvature follows the map).
+REFRESH = 40
+#: Weight of the cotangent smoothing in the Gauss-Newton metric, relative to its area terms (the
+#: area-preserving moves, which the area terms do not see, need some stiffness).
+METRIC_REGULARIZATION = 0.1
 #: A bound for safety only: the progress stop ends every map seen long before it.
 MAX_ITERATIONS = 20_000
 
@@ -63,9 +72,21 @@ def ratio_energy(U, Ft, w, orientation, *, gradient=True, incidence=None):
     """``(E, grad E (n, 3), r)`` of the module docstring; ``(inf, None, None)`` if a face folds.
 
     ``incidence``: :func:`corner_incidence` of the faces (built when not given)."""
+    E, terms = _ratio_terms(U, Ft, w, orientation)
+    if terms is None:
+        return np.inf, None, None
+    if not gradient:
+        return E, None, terms["r"]
+    if incidence is None:
+        incidence = corner_incidence(Ft.T, len(U))
+    return E, _ratio_gradient_at(terms, orientation, incidence), terms["r"]
+
+
+def _ratio_terms(U, Ft, w, orientation):
+    """``E`` and the per-face terms its gradient needs (``None`` if a face folds)."""
     p, n, norm, c, m, q = _faces(U, Ft, orientation)
     if not np.all(q > 0):
-        return np.inf, None, None
+        return np.inf, None
     a = 0.5 * norm
     s = 0.5 * q / m
     r = a / (a.sum() * w)
@@ -74,24 +95,27 @@ def ratio_energy(U, Ft, w, orientation, *, gradient=True, incidence=None):
     k = 1.0 / len(a)  # every face counts the same, as in the SD of the ratios
     d = r - r.mean()
     E = float(k * (d @ d) + BARRIER * k * (ls @ ls))
-    if not gradient:
-        return E, None, r
-    dE_da = 0.5 * _ratio_gradient(a, 2.0 * k * d, r) / norm  # times n x (p_{i+2} - p_{i+1}) below
-    dE_ds = 0.5 * _ratio_gradient(s, 2.0 * BARRIER * k * ls / rs, rs)
+    return E, dict(p=p, n=n, norm=norm, c=c, m=m, q=q, a=a, s=s, r=r, rs=rs, ls=ls, k=k, d=d)
+
+
+def _ratio_gradient_at(t, orientation, incidence):
+    """``grad E`` (n, 3) from :func:`_ratio_terms`."""
+    p, n, c, m, q, k = t["p"], t["n"], t["c"], t["m"], t["q"], t["k"]
+    dE_da = 0.5 * _ratio_gradient(t["a"], 2.0 * k * t["d"], t["r"]) / t["norm"]  # times n x (p_{i+2} - p_{i+1})
+    dE_ds = 0.5 * _ratio_gradient(t["s"], 2.0 * BARRIER * k * t["ls"] / t["rs"], t["rs"])
     coef_q = orientation * dE_ds / m  # d s / d p_i = (orientation dq_i / m - q c / m^3) / 2
     coef_c = dE_ds * q / m**3
-    mf = len(a)
+    # corner i: dE_da (n x e_i) + coef_q ((p_j - p_l) x c + n) - coef_c c = A x e_i + B, e_i = p_l - p_j
+    A = [dE_da * n[x] + coef_q * c[x] for x in range(3)]
+    B = [coef_q * n[x] - coef_c * c[x] for x in range(3)]
+    mf = len(m)
     corner = np.empty((3 * mf, 3))
     for i in range(3):
         j, l = (i + 1) % 3, (i + 2) % 3
-        e = [p[l][x] - p[j][x] for x in range(3)]  # d|n| / d p_i = (n / |n|) x e
-        cross_ne = cross_columns(n, e)
-        cross_ec = cross_columns([-v for v in e], c)  # (p_j - p_l) x c
+        ae = cross_columns(A, [p[l][x] - p[j][x] for x in range(3)])
         for x in range(3):
-            corner[i * mf:(i + 1) * mf, x] = dE_da * cross_ne[x] + coef_q * (cross_ec[x] + n[x]) - coef_c * c[x]
-    if incidence is None:
-        incidence = corner_incidence(Ft.T, len(U))
-    return E, incidence @ corner, r
+            corner[i * mf:(i + 1) * mf, x] = ae[x] + B[x]
+    return incidence @ corner
 
 
 def _laplacian(F, n, face_weight):
@@ -131,6 +155,34 @@ class _Preconditioner:
         return self.solve(G)
 
 
+class _GaussNewtonMetric:
+    """``v -> K^-1 v`` on tangent vectors, ``K`` the Gauss-Newton matrix of ``E`` in the tangent planes,
+
+        K = sum_t 2 (r_t^2 + BARRIER) / m  J_t J_t^T + mu' L (x) I_2,
+
+    ``J_t`` the gradient of ``log a_t`` (:func:`~meshparam.maps.area_newton.log_area_jacobian`), ``L`` the
+    image's cotangent Laplacian (clipped to PSD) and ``mu'`` :data:`METRIC_REGULARIZATION` relative to the
+    area terms (:class:`~meshparam.maps.gauss_newton.BlockSystem`): the coupled 2 x 2 blocks see which way
+    a move changes a face's area, which a scalar Laplacian cannot (docs/decisions.md D20).
+    """
+
+    def __init__(self, F: np.ndarray, n: int):
+        self.F = np.asarray(F)
+        self.FT = np.ascontiguousarray(self.F.T)
+        self.pattern = LaplacianPattern(self.F, n)
+        self.system = BlockSystem(self.pattern, self.pattern.face_pair_positions(), 2)
+
+    def update(self, U, r):
+        J, a, self.T1, self.T2 = log_area_jacobian(U, self.FT)
+        smoothing = self.pattern.assemble_data(np.maximum(cotangent_corner_weights(U, self.F), 0.0))
+        blocks, _ = self.system.blocks(J, 2.0 * (r * r + BARRIER) / len(a), smoothing, METRIC_REGULARIZATION)
+        self.solve = self.system.factor(blocks, what="area L-BFGS metric")
+
+    def __call__(self, G):
+        y = self.solve(np.column_stack([dot_columns(G.T, self.T1.T), dot_columns(G.T, self.T2.T)]))
+        return self.T1 * y[:, :1] + self.T2 * y[:, 1:]
+
+
 def _tangent(D, U):
     return D - np.einsum("ij,ij->i", D, U)[:, None] * U
 
@@ -160,6 +212,11 @@ def refine_area_lbfgs(U, F, source_areas, *, orientation, tolerance=0.0, history
     (U, iterations)
         The refined map (fold-free, on the unit sphere) and the iterations taken.
     """
+    with serial_blas():  # the loop's many small BLAS calls; the metric's factorizations go parallel
+        return _descend(U, F, source_areas, orientation, tolerance, history, max_iterations, callback)
+
+
+def _descend(U, F, source_areas, orientation, tolerance, history, max_iterations, callback):
     U = np.array(U, dtype=np.float64)
     F = np.asarray(F)
     Ft = np.ascontiguousarray(F.T)
@@ -170,35 +227,43 @@ def refine_area_lbfgs(U, F, source_areas, *, orientation, tolerance=0.0, history
     if not np.isfinite(E) or r.std() <= tolerance:
         return U, 0
     G = _tangent(G, U)
-    precondition = _Preconditioner()
+    metric = _GaussNewtonMetric(F, nv)
+    fallback = _Preconditioner()
 
-    def refresh(r):
-        # Gauss-Newton curvature of face t: (r_t + BARRIER / r_t) / (m w_t), up to a common factor
-        precondition.update(_laplacian(F, nv, (r + BARRIER / r) / w))
+    def refresh(U, r):
+        try:
+            metric.update(U, r)
+            return metric
+        except NumericalError:  # not definite in floating point: the scalar Laplacian of the same curvature
+            fallback.update(_laplacian(F, nv, (r + BARRIER / r) / w))
+            return fallback
 
-    refresh(r)
-    S, Y = [], []
+    precondition = refresh(U, r)
+    # two-loop recursion with H0 = gamma K^-1: K^-1 g once per iteration and K^-1 y kept with each pair
+    # (recomputed when the metric is refreshed), one metric solve per iteration
+    Kg = precondition(G)
+    S, Y, KY = [], [], []
     energies = [E]
     edge = float(np.mean(np.linalg.norm(U[F[:, 0]] - U[F[:, 1]], axis=1)))
     it, last = 0, 1.0
     while it < max_iterations:
-        q = G.copy()  # two-loop recursion, the preconditioner as the initial inverse Hessian
+        q, z = G.copy(), Kg.copy()
         alphas = []
-        for s, y in zip(reversed(S), reversed(Y)):
+        for s, y, ky in zip(reversed(S), reversed(Y), reversed(KY)):
             rho = 1.0 / float(np.vdot(y, s))
             a = rho * float(np.vdot(s, q))
             alphas.append((a, rho, s, y))
             q -= a * y
-        z = precondition(q)
+            z -= a * ky
         if S:
-            z *= float(np.vdot(S[-1], Y[-1])) / float(np.vdot(Y[-1], precondition(Y[-1])))
+            z *= float(np.vdot(S[-1], Y[-1])) / float(np.vdot(Y[-1], KY[-1]))
         for a, rho, s, y in reversed(alphas):
             z += (a - rho * float(np.vdot(y, z))) * s
         D = _tangent(-z, U)
         slope = float(np.vdot(G, D))
         if not slope < 0:  # not a descent direction: restart from the preconditioned gradient
-            S.clear(), Y.clear()
-            D = _tangent(-precondition(G), U)
+            S.clear(), Y.clear(), KY.clear()
+            D = _tangent(-Kg, U)
             slope = float(np.vdot(G, D))
             if not slope < 0:
                 break
@@ -207,7 +272,7 @@ def refine_area_lbfgs(U, F, source_areas, *, orientation, tolerance=0.0, history
         for _ in range(60):  # Armijo backtracking; a folding step has E = inf
             X = U + step * D
             X /= np.linalg.norm(X, axis=1, keepdims=True)
-            E1 = ratio_energy(X, Ft, w, orientation, gradient=False)[0]
+            E1, terms = _ratio_terms(X, Ft, w, orientation)
             if E1 <= E + 1e-4 * step * slope:
                 break
             if np.isfinite(E1):  # the minimiser of the quadratic through E, slope and E1, within [0.1, 0.5]
@@ -217,14 +282,15 @@ def refine_area_lbfgs(U, F, source_areas, *, orientation, tolerance=0.0, history
         else:
             break
         last = step
-        E1, G1, r = ratio_energy(X, Ft, w, orientation, incidence=incidence)
-        G1 = _tangent(G1, X)
+        r = terms["r"]
+        G1 = _tangent(_ratio_gradient_at(terms, orientation, incidence), X)
+        Kg1 = precondition(G1)
         s, y = X - U, G1 - G
         if float(np.vdot(s, y)) > 1e-16 * float(np.vdot(s, s)):
-            S.append(s), Y.append(y)
+            S.append(s), Y.append(y), KY.append(Kg1 - Kg)
             if len(S) > MEMORY:
-                S.pop(0), Y.pop(0)
-        U, E, G = X, E1, G1
+                S.pop(0), Y.pop(0), KY.pop(0)
+        U, E, G, Kg = X, E1, G1, Kg1
         it += 1
         advance()
         energies.append(E)
@@ -237,5 +303,7 @@ def refine_area_lbfgs(U, F, source_areas, *, orientation, tolerance=0.0, history
         if it >= PROGRESS_WINDOW and E > (1.0 - PROGRESS_GAIN) * energies[-1 - PROGRESS_WINDOW]:
             break
         if it % REFRESH == 0:
-            refresh(r)
+            precondition = refresh(U, r)
+            Kg = precondition(G)
+            KY = [precondition(y) for y in Y]
     return U, it

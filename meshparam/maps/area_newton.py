@@ -54,6 +54,30 @@ def tangent_frames(U: np.ndarray):
     return T1, T2
 
 
+def log_area_jacobian(U: np.ndarray, FT: np.ndarray):
+    """``J_t = grad(a_t) / a_t`` of the chordal face areas in the tangent frames of the corners.
+
+    ``FT`` is the (3, m) transposed face array. Returns ``J`` (m, 3, 2), the areas ``a`` (m,) and the
+    frames ``T1, T2`` (:func:`tangent_frames`, (n, 3) each), with ``grad_k(a_t) = (n_t x (p_{k+2} - p_{k+1})) / 2``.
+    """
+    # per-face columns (geometry.element_columns): 4x faster than np.cross on (m, 3) rows
+    p = element_columns(U, FT)
+    e1, e2 = corner_edges(p)
+    N = cross_columns(e1, e2)
+    a = np.maximum(0.5 * np.sqrt(dot_columns(N, N)), 1e-300)
+    nh = [c / (2.0 * a) for c in N]
+    T1, T2 = tangent_frames(U)
+    t1, t2 = element_columns(T1, FT), element_columns(T2, FT)
+    J = np.empty((FT.shape[1], 3, 2))
+    for k in range(3):
+        q, r = p[(k + 1) % 3], p[(k + 2) % 3]
+        g = cross_columns(nh, [r[i] - q[i] for i in range(3)])
+        J[:, k, 0] = dot_columns(g, t1[k])
+        J[:, k, 1] = dot_columns(g, t2[k])
+    J *= (0.5 / a)[:, None, None]
+    return J, a, T1, T2
+
+
 class SphereAreaGaussNewton:
     """The Gauss-Newton model of :mod:`area_newton` on a fixed pattern (2 x 2 blocks per vertex pair).
 
@@ -86,25 +110,7 @@ class SphereAreaGaussNewton:
         was measured: it cost more iterations than it saved.)
         """
         F, s = self.F, self.s
-        FT = self._FT
-        # per-face columns (geometry.element_columns): 4x faster than np.cross on (m, 3) rows
-        p = element_columns(U, FT)
-        e1, e2 = corner_edges(p)
-        N = cross_columns(e1, e2)
-        twice = np.sqrt(dot_columns(N, N))
-        a = np.maximum(0.5 * twice, 1e-300)
-        nh = [c / (2.0 * a) for c in N]
-        T1, T2 = tangent_frames(U)
-        t1, t2 = element_columns(T1, FT), element_columns(T2, FT)
-        # J_t = grad(a_t) / a_t in the tangent frames of the corners, (m, 3, 2), with
-        # grad_k(a_t) = (n_t x (p_{k+2} - p_{k+1})) / 2
-        J = np.empty((F.shape[0], 3, 2))
-        for k in range(3):
-            q, r = p[(k + 1) % 3], p[(k + 2) % 3]
-            g = cross_columns(nh, [r[i] - q[i] for i in range(3)])
-            J[:, k, 0] = dot_columns(g, t1[k])
-            J[:, k, 1] = dot_columns(g, t2[k])
-        J *= (0.5 / a)[:, None, None]
+        J, a, T1, T2 = log_area_jacobian(U, self._FT)
         logr = np.log((a / a.sum()) / (s / s.sum()))
         w = s / s.sum()
         rhs = -element_gradient(F, J, w * np.clip(logr, -self.clip, self.clip), self.P.n)

@@ -159,13 +159,13 @@ class BlockSystem:
             data[P.diag_pos, q, q] += 1e-12 * scale
         return data, scale
 
-    def solve(self, blocks: np.ndarray, rhs: np.ndarray, *, what: str) -> np.ndarray:
-        """Solve the block system ``blocks`` (nnz, b, b) for ``rhs`` (n, b); returns (n, b)."""
+    def factor(self, blocks: np.ndarray, *, what: str):
+        """Factor the block system ``blocks`` (nnz, b, b): a function ``rhs (n, b) -> solution (n, b)``,
+        valid until the next factorization."""
         n, b = self.P.n, self.b
         # the BSR view reads the CSC pattern transposed, so each block goes in transposed
         H = sp.csc_matrix((blocks.transpose(0, 2, 1).reshape(-1)[self._perm], self._indices, self._indptr),
                           shape=(b * n, b * n))
-        r = rhs.reshape(-1)
         t0 = time.perf_counter()
         if self.backend == "cholmod":
             from sksparse.cholmod import CholmodError
@@ -179,18 +179,25 @@ class BlockSystem:
                     self._symbolic.cholesky_inplace(H)
             except CholmodError as exc:
                 raise NumericalError(f"{what}: system not positive definite ({exc})") from exc
-            self.factor_seconds += time.perf_counter() - t0
-            y = self._symbolic(r)
+            solve = self._symbolic
         else:
             import scipy.sparse.linalg as spla
 
-            lu = spla.splu(H.tocsc())
-            self.factor_seconds += time.perf_counter() - t0
-            y = lu.solve(r)
+            solve = spla.splu(H.tocsc()).solve
+        self.factor_seconds += time.perf_counter() - t0
         self.factorizations += 1
-        if not np.all(np.isfinite(y)):
-            raise NumericalError(f"{what}: non-finite step")
-        return y.reshape(n, b)
+
+        def solution(rhs: np.ndarray) -> np.ndarray:
+            y = solve(rhs.reshape(-1))
+            if not np.all(np.isfinite(y)):
+                raise NumericalError(f"{what}: non-finite step")
+            return y.reshape(n, b)
+
+        return solution
+
+    def solve(self, blocks: np.ndarray, rhs: np.ndarray, *, what: str) -> np.ndarray:
+        """Solve the block system ``blocks`` (nnz, b, b) for ``rhs`` (n, b); returns (n, b)."""
+        return self.factor(blocks, what=what)(rhs)
 
 
 def descend(U: np.ndarray, E: float, model, trial, *, max_iterations: int, rel_tolerance: float,
