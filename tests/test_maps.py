@@ -157,6 +157,25 @@ def test_clean_meshes_no_folds_large(name):
     _check_clean(name)
 
 
+@pytest.mark.slow
+def test_sem_stops_refining_candidates_once_one_is_within_the_area_tolerance(monkeypatch):
+    """bulldog_100k: the published warm-up's last iterate, refined, is within ``area_tolerance`` (log-area RMS),
+    so its early iterate (kept for limbs, D9) is not refined too: one refinement, the same SD (0.0101)."""
+    import meshparam.maps.equiareal as eq
+
+    calls = []
+    refine = eq.refine_equiareal
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return refine(*args, **kwargs)
+
+    monkeypatch.setattr(eq, "refine_equiareal", counted)
+    res = mp.spherical_area_preserving_map_result(*load("bulldog_100k.obj"))
+    assert res.metrics["folded_faces"] == 0 and res.metrics["area_ratio_sd"] < 0.0102
+    assert len(calls) == 1
+
+
 def test_refined_sem_is_fold_free_where_the_published_one_folds():
     # on the 7K bunny, Alg. 4.3 as published folds faces (the paper reports folds on its bunny too),
     # which only the repair removes; the refined method never folds and ends with a lower SD

@@ -369,12 +369,17 @@ def gauss_newton_candidates(run: _Run, U, n_sem: int, start, *, gn: dict, area_t
             candidates.append((Y, m_sem, 0, list(h)))
             Y, m_gn = refine_equiareal(Y, F, s, run.pattern, orientation=run.orientation, history=h, **gn)
             candidates.append((Y, m_sem, m_gn, h))
+            if reached(Y):  # the earlier iterate is for limbs the refinement leaves far from equiareal
+                break
+
+    def reached(X):
+        return np.sqrt(log_area_energy(X, F, s)) <= area_tolerance
 
     paths = [published_path, fold_free_path] if n_sem == 0 else [fold_free_path, published_path]
     with stage("Gauss-Newton on the log area ratios", unit="step"):
         for path in paths:
             path()
-            if candidates and np.sqrt(log_area_energy(candidates[-1][0], F, s)) <= area_tolerance:
+            if candidates and reached(candidates[-1][0]):
                 break
     sds = [area_ratios_sd(Vn, F, c[0]) for c in candidates]
     best = int(np.argmin(sds))
