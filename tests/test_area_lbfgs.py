@@ -131,3 +131,25 @@ def test_the_gauss_newton_metric_needs_fewer_iterations_than_the_laplacian_one(m
     for res in (gn, lap):
         assert res.metrics["folded_faces"] == 0 and res.metrics["area_ratio_sd"] <= 2 * 0.008
     assert 0 < gn.info["descent_iterations"] < 0.5 * lap.info["descent_iterations"]
+
+
+def test_a_failing_metric_solve_falls_back_and_the_descent_goes_on(monkeypatch):
+    """A non-finite solve in the middle of the descent (NumericalError from the factor's solution) switches to
+    the scalar Laplacian metric for that stretch instead of ending the map."""
+    from meshparam.errors import NumericalError
+
+    V, F = icosphere(3)
+    U0 = _squeezed(V)
+    calls = {"n": 0}
+    solve = al._GaussNewtonMetric.__call__
+
+    def flaky(self, G):
+        calls["n"] += 1
+        if calls["n"] >= 5:
+            raise NumericalError("non-finite step (test)")
+        return solve(self, G)
+
+    monkeypatch.setattr(al._GaussNewtonMetric, "__call__", flaky)
+    U, its = al.refine_area_lbfgs(U0, F, face_areas(V, F), orientation=1.0, tolerance=0.01)
+    assert calls["n"] > 5 and its > 5
+    assert area_ratios(V, F, U).std() <= 0.01 and folded_faces(U, F).size == 0

@@ -230,19 +230,19 @@ def _descend(U, F, source_areas, orientation, tolerance, history, max_iterations
     metric = _GaussNewtonMetric(F, nv)
     fallback = _Preconditioner()
 
-    def refresh(U, r):
+    def refresh(U, r, vectors):
+        """The metric at ``U`` and its ``K^-1`` of ``vectors``."""
         try:
             metric.update(U, r)
-            return metric
+            return metric, [metric(v) for v in vectors]
         except NumericalError:  # not definite in floating point: the scalar Laplacian of the same curvature
             fallback.update(_laplacian(F, nv, (r + BARRIER / r) / w))
-            return fallback
+            return fallback, [fallback(v) for v in vectors]
 
-    precondition = refresh(U, r)
     # two-loop recursion with H0 = gamma K^-1: K^-1 g once per iteration and K^-1 y kept with each pair
     # (recomputed when the metric is refreshed), one metric solve per iteration
-    Kg = precondition(G)
     S, Y, KY = [], [], []
+    precondition, (Kg,) = refresh(U, r, [G])
     energies = [E]
     edge = float(np.mean(np.linalg.norm(U[F[:, 0]] - U[F[:, 1]], axis=1)))
     it, last = 0, 1.0
@@ -284,7 +284,10 @@ def _descend(U, F, source_areas, orientation, tolerance, history, max_iterations
         last = step
         r = terms["r"]
         G1 = _tangent(_ratio_gradient_at(terms, orientation, incidence), X)
-        Kg1 = precondition(G1)
+        try:
+            Kg1 = precondition(G1)
+        except NumericalError:  # a non-finite solve: the metric refreshed here (or the scalar one)
+            precondition, (Kg1, Kg, *KY) = refresh(X, r, [G1, G, *Y])
         s, y = X - U, G1 - G
         if float(np.vdot(s, y)) > 1e-16 * float(np.vdot(s, s)):
             S.append(s), Y.append(y), KY.append(Kg1 - Kg)
@@ -303,7 +306,5 @@ def _descend(U, F, source_areas, orientation, tolerance, history, max_iterations
         if it >= PROGRESS_WINDOW and E > (1.0 - PROGRESS_GAIN) * energies[-1 - PROGRESS_WINDOW]:
             break
         if it % REFRESH == 0:
-            precondition = refresh(U, r)
-            Kg = precondition(G)
-            KY = [precondition(y) for y in Y]
+            precondition, (Kg, *KY) = refresh(U, r, [G, *Y])
     return U, it
