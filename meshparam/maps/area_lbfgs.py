@@ -30,6 +30,7 @@ from ..progress import advance
 from ..surface.laplacian import LaplacianPattern, cotangent_corner_weights
 from .area_newton import log_area_jacobian
 from .gauss_newton import BlockSystem
+from .lbfgs import two_loop
 
 __all__ = ["refine_area_lbfgs", "ratio_energy"]
 
@@ -239,27 +240,16 @@ def _descend(U, F, source_areas, orientation, tolerance, history, max_iterations
             fallback.update(_laplacian(F, nv, (r + BARRIER / r) / w))
             return fallback, [fallback(v) for v in vectors]
 
-    # two-loop recursion with H0 = gamma K^-1: K^-1 g once per iteration and K^-1 y kept with each pair
-    # (recomputed when the metric is refreshed), one metric solve per iteration
+    # the two-loop recursion of maps.lbfgs (K^-1 y kept with each pair, recomputed when the metric is refreshed):
+    # one metric solve per iteration
     S, Y, KY = [], [], []
     precondition, (Kg,) = refresh(U, r, [G])
     energies = [E]
     edge = float(np.mean(np.linalg.norm(U[F[:, 0]] - U[F[:, 1]], axis=1)))
     it, last = 0, 1.0
     while it < max_iterations:
-        q, z = G.copy(), Kg.copy()
-        alphas = []
-        for s, y, ky in zip(reversed(S), reversed(Y), reversed(KY)):
-            rho = 1.0 / float(np.vdot(y, s))
-            a = rho * float(np.vdot(s, q))
-            alphas.append((a, rho, s, y))
-            q -= a * y
-            z -= a * ky
-        if S:
-            z *= float(np.vdot(S[-1], Y[-1])) / float(np.vdot(Y[-1], KY[-1]))
-        for a, rho, s, y in reversed(alphas):
-            z += (a - rho * float(np.vdot(y, z))) * s
-        D = _tangent(-z, U)
+        gamma = float(np.vdot(S[-1], Y[-1]) / np.vdot(Y[-1], KY[-1])) if S else 1.0
+        D = _tangent(-two_loop(G, Kg, S, Y, KY, gamma), U)
         slope = float(np.vdot(G, D))
         if not slope < 0:  # not a descent direction: restart from the preconditioned gradient
             S.clear(), Y.clear(), KY.clear()

@@ -354,6 +354,9 @@ def gauss_newton_candidates(run: _Run, U, n_sem: int, start, *, gn: dict, area_t
     t = time.perf_counter()
     candidates = []
 
+    def reached(X):
+        return np.sqrt(log_area_energy(X, F, s)) <= area_tolerance
+
     def fold_free_path():
         hist = list(run.history)
         X, n_gn = refine_equiareal(U, F, s, run.pattern, orientation=run.orientation, history=hist, **gn)
@@ -371,9 +374,6 @@ def gauss_newton_candidates(run: _Run, U, n_sem: int, start, *, gn: dict, area_t
             candidates.append((Y, m_sem, m_gn, h))
             if reached(Y):  # the earlier iterate is for limbs the refinement leaves far from equiareal
                 break
-
-    def reached(X):
-        return np.sqrt(log_area_energy(X, F, s)) <= area_tolerance
 
     paths = [published_path, fold_free_path] if n_sem == 0 else [fold_free_path, published_path]
     with stage("Gauss-Newton on the log area ratios", unit="step"):

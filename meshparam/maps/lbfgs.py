@@ -8,7 +8,7 @@ import numpy as np
 
 from ..progress import advance
 
-__all__ = ["preconditioned_lbfgs", "retract", "pull_back", "ARMIJO"]
+__all__ = ["preconditioned_lbfgs", "two_loop", "retract", "pull_back", "ARMIJO"]
 
 #: Sufficient-decrease constant of the backtracking line search.
 ARMIJO = 1e-4
@@ -27,6 +27,23 @@ def pull_back(G: np.ndarray, X: np.ndarray, on_sphere: np.ndarray, norm: np.ndar
     q, gb = X[on_sphere], G[on_sphere]
     G[on_sphere] = (gb - (gb * q).sum(axis=1, keepdims=True) * q) / norm
     return G
+
+
+def two_loop(g, Kg, S, Y, KY, gamma: float):
+    """``H g`` of the L-BFGS pairs ``(S, Y)`` (oldest first) with ``H0 = gamma K^-1``: the two-loop recursion with
+    ``K^-1 g`` given and ``K^-1 y`` kept with each pair (``KY``), so no metric solve (arrays of any shape)."""
+    q = g.copy()
+    r = Kg.copy()
+    alphas = []
+    for s, y, ky in zip(reversed(S), reversed(Y), reversed(KY)):
+        a = np.vdot(s, q) / np.vdot(y, s)
+        alphas.append(a)
+        q -= a * y
+        r -= a * ky
+    r *= gamma
+    for (s, y), a in zip(zip(S, Y), reversed(alphas)):
+        r += s * (a - np.vdot(y, r) / np.vdot(y, s))
+    return r
 
 
 def preconditioned_lbfgs(fun, x: np.ndarray, precond, *, iterations: int, memory: int = 10,
@@ -80,18 +97,7 @@ def preconditioned_lbfgs(fun, x: np.ndarray, precond, *, iterations: int, memory
     S, Y, KY = [], [], []
     gamma = None
     for it in range(iterations):
-        q = g.copy()
-        r = Kg.copy()
-        alphas = []
-        for s, y, ky in zip(reversed(S), reversed(Y), reversed(KY)):
-            a = (s @ q) / (y @ s)
-            alphas.append(a)
-            q -= a * y
-            r -= a * ky
-        r *= gamma if gamma is not None else first_step / max(np.abs(r).max(), 1e-300)
-        for (s, y), a in zip(zip(S, Y), reversed(alphas)):
-            r += s * (a - (y @ r) / (y @ s))
-        d = -r
+        d = -two_loop(g, Kg, S, Y, KY, gamma if gamma is not None else first_step / max(np.abs(Kg).max(), 1e-300))
         slope = d @ g
         if not slope < 0:  # lost descent (rounding): restart from the preconditioned gradient
             S, Y, KY = [], [], []
