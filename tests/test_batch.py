@@ -213,6 +213,20 @@ def test_cli_usage_errors(tree, tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+def test_a_handshake_assertion_of_distributed_is_an_unreachable_scheduler(tree, tmp_path, monkeypatch, capsys):
+    """The CI run of 44b1964 met this once: Client() against a closed port raised a bare AssertionError (exit 1)."""
+    import distributed
+
+    def broken(*args, **kwargs):
+        raise AssertionError()
+
+    monkeypatch.setattr(distributed, "Client", broken)
+    code = main(["batch", "sphere", str(tree / "ico.obj"), "--out", str(tmp_path / "o"),
+                 "--scheduler", "tcp://127.0.0.1:9"])
+    assert code == 4 and "cannot reach" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
 def test_unreachable_scheduler_exit_4(tree, tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(batch, "SCHEDULER_TIMEOUT", "1s")
     code = main(["batch", "sphere", str(tree / "ico.obj"), "--out", str(tmp_path / "o"),

@@ -61,8 +61,10 @@ def _client(client, scheduler, workers):
     if scheduler is not None:
         try:
             c = Client(scheduler, timeout=SCHEDULER_TIMEOUT)
-        except (OSError, TimeoutError) as exc:
-            raise BatchEngineError(f"--scheduler {scheduler!r}: cannot reach it ({exc})") from None
+        except (OSError, TimeoutError, AssertionError) as exc:
+            # distributed's handshake can fail on a bare assertion when the connection drops mid-way
+            # (dask/distributed#3412): the scheduler is as unreachable as on a timeout
+            raise BatchEngineError(f"--scheduler {scheduler!r}: cannot reach it ({exc!r})") from None
         except (ValueError, TypeError) as exc:
             raise BatchUsageError(f"--scheduler {scheduler!r}: not a scheduler address such as "
                                   f"tcp://host:8786 ({exc})") from None
