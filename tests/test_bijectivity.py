@@ -108,3 +108,17 @@ def test_untangle_region_unfolds_a_vertex_pushed_past_its_ring():
     X[I] = _untangle_region(U, faces, I, R, 1.0) @ R
     assert folded_faces(X, faces).size == 0
     assert np.allclose(np.linalg.norm(X, axis=1), 1.0)
+
+
+def test_repair_that_gives_up_leaves_the_verdict_to_its_caller(caplog):
+    # every caller handles the folds left (another start, a named error, the paper method's warning): the
+    # repair itself logs at INFO, so a map that ends fold-free prints no warning about an abandoned candidate
+    import logging
+
+    V, F = icosphere(2)
+    U = V * [1, 1, -1]  # every face folded: the region grows to the whole mesh
+    with caplog.at_level(logging.INFO, logger="meshparam.surface.bijectivity"):
+        R, repaired = repair_sphere_folds(V, F, U)
+    assert repaired == len(F) and folded_faces(R, F).size > 0
+    assert any("stopping with" in r.getMessage() and r.levelno == logging.INFO for r in caplog.records)
+    assert not any(r.levelno >= logging.WARNING for r in caplog.records)

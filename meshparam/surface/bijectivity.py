@@ -177,7 +177,8 @@ def repair_sphere_folds(V: np.ndarray, F: np.ndarray, U: np.ndarray, *, orientat
         for _ in range(rings):
             free |= (adj @ free.astype(float)) > 0
         if free.sum() > 0.5 * n:
-            log.warning("bijectivity repair: region grew to half the mesh; stopping with %d folds", folded.size)
+            # the caller decides what the folds left mean (another start, an error, a warning): not a warning here
+            log.info("bijectivity repair: region grew to half the mesh; stopping with %d folds", folded.size)
             break
         I_all = np.flatnonzero(free)
         ncomp, label = connected_components(adj[I_all][:, I_all], directed=False)
@@ -223,7 +224,7 @@ def repair_sphere_folds(V: np.ndarray, F: np.ndarray, U: np.ndarray, *, orientat
             rings += 1
             stalled += 1
             if stalled >= STALL_ROUNDS:
-                log.warning("bijectivity repair: %d rounds without progress; stopping with %d folds", stalled,
+                log.info("bijectivity repair: %d rounds without progress; stopping with %d folds", stalled,
                             new_folded.size)
                 folded = new_folded
                 break
