@@ -233,7 +233,7 @@ def test_invalid_solid_rejected():
 
 
 def test_untangling_volume_gradients_match_finite_differences():
-    from meshparam.maps.untangle import _element_volumes, _gradient
+    from meshparam.maps.untangle import _element_gradients, _element_volumes, _gradient
 
     V, T = ball_grid(3)
     F = boundary_faces(T)
@@ -242,15 +242,22 @@ def test_untangling_volume_gradients_match_finite_differences():
     cv, cf = rng.random(len(T)), rng.random(len(F))
 
     def E(X):
-        vol, _, det, _ = _element_volumes(X, T, F)
+        vol, det = _element_volumes(X, T, F)
         return cv @ vol ** 2 + cf @ det ** 2
 
-    vol, tg, det, fg = _element_volumes(X, T, F)
+    vol, det = _element_volumes(X, T, F)
+    tg, fg = _element_gradients(X, T, F)
     np.testing.assert_allclose(vol, tet_volumes(X, T), atol=1e-14)
     g = _gradient(len(X), T, tg, 2 * cv * vol, F, fg, 2 * cf * det)
     D = rng.standard_normal(X.shape)
     h = 1e-6
     assert abs((E(X + h * D) - E(X - h * D)) / (2 * h) - (g * D).sum()) < 1e-8
+    # the penalty gathers only the elements with a nonzero weight: the same sums, to the bit
+    wt, wf = np.where(rng.random(len(T)) < 0.3, cv, 0.0), np.where(rng.random(len(F)) < 0.3, cf, 0.0)
+    at, af = np.flatnonzero(wt), np.flatnonzero(wf)
+    tga, fga = _element_gradients(X, T[at], F[af])
+    assert np.array_equal(_gradient(len(X), T, tg, wt, F, fg, wf),
+                          _gradient(len(X), T[at], tga, wt[at], F[af], fga, wf[af]))
 
 
 def test_curvature_metric_is_the_image_laplacian_with_each_tet_weighted_by_one_over_its_ratio():

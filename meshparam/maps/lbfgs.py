@@ -15,10 +15,12 @@ ARMIJO = 1e-4
 
 
 def retract(P: np.ndarray, on_sphere: np.ndarray):
-    """``P`` with the rows ``on_sphere`` put on the unit sphere (``x = p / |p|``), and their lengths."""
-    norm = np.linalg.norm(P[on_sphere], axis=1, keepdims=True)
+    """``P`` with the rows ``on_sphere`` (a mask, row indices or a slice) put on the unit sphere
+    (``x = p / |p|``), and their lengths."""
+    Pb = P[on_sphere]
+    norm = np.linalg.norm(Pb, axis=1, keepdims=True)
     X = P.copy()
-    X[on_sphere] = P[on_sphere] / norm
+    X[on_sphere] = Pb / norm
     return X, norm
 
 

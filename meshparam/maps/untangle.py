@@ -168,7 +168,9 @@ def _penalty_round(U, T, faces, free, boundary, vol_src, face_share, *, margin: 
     t_sc, f_sc = vol_src[tets], face_share[tris]
     idx = np.flatnonzero(free)
     free_local = local[idx]
-    on_sphere = boundary[idx]
+    on_sphere = np.flatnonzero(boundary[idx])  # rows of the free vertices on the sphere
+    if on_sphere.size == idx.size:  # all of them (the cap tets' rounds): views instead of gathers
+        on_sphere = slice(None)
     base = U[support]
     m = support.size
     state = {"clear": False, "best": np.inf, "best_it": 0, "best_E": np.inf}
@@ -177,13 +179,16 @@ def _penalty_round(U, T, faces, free, boundary, vol_src, face_share, *, margin: 
         Q, norm = retract(x.reshape(-1, 3), on_sphere)
         X = base.copy()
         X[free_local] = Q
-        vol, tet_grads, det, face_grads = _element_volumes(X, Tl, Fl)
+        vol, det = _element_volumes(X, Tl, Fl)
         state["clear"] = bool((vol >= CLEAR * t_target).all() and (det >= CLEAR * f_target).all())
         state["bad"] = int((vol <= 0).sum() + (det <= 0).sum())
         state["positive"] = state["bad"] == 0
         s = np.maximum(0.0, t_target - vol) / t_sc
         sf = np.maximum(0.0, f_target - det) / f_sc
-        g = _gradient(m, Tl, tet_grads, -2.0 * s / t_sc, Fl, face_grads, -2.0 * sf / f_sc)
+        # only the elements below their margin have a gradient (the others add zeros)
+        at, af = np.flatnonzero(s), np.flatnonzero(sf)
+        tet_grads, face_grads = _element_gradients(X, Tl[at], Fl[af])
+        g = _gradient(m, Tl[at], tet_grads, -2.0 * s[at] / t_sc[at], Fl[af], face_grads, -2.0 * sf[af] / f_sc[af])
         return float(s @ s + sf @ sf), pull_back(g[free_local], Q, on_sphere, norm).ravel()
 
     history = []
@@ -261,20 +266,25 @@ def _free_metric(Tl, Fl, free_local, m, t_share, f_share):
 
 
 def _element_volumes(X, T, F):
-    """Signed tet volumes and boundary cone volumes ``det(a, b, c) / 6``, with their corner gradients.
+    """Signed tet volumes and boundary cone volumes ``det(a, b, c) / 6``."""
+    d1, d2, d3 = corner_edges(element_columns(X, np.ascontiguousarray(T.T)))
+    vol = -dot_columns(d1, cross_columns(d3, d2)) / 6.0
+    q = element_columns(X, np.ascontiguousarray(F.T))
+    det = dot_columns(q[0], cross_columns(q[1], q[2])) / 6.0
+    return vol, det
 
-    The gradients are triples of (k,) columns (:mod:`meshparam.geometry`), one triple per corner.
-    """
+
+def _element_gradients(X, T, F):
+    """The corner gradients of :func:`_element_volumes`: triples of (k,) columns (:mod:`meshparam.geometry`),
+    one triple per corner, for the tets and for the faces."""
     d1, d2, d3 = corner_edges(element_columns(X, np.ascontiguousarray(T.T)))
     N1, N2, N3 = cross_columns(d3, d2), cross_columns(d1, d3), cross_columns(d2, d1)
-    vol = -dot_columns(d1, N1) / 6.0
     g0 = [(N1[a] + N2[a] + N3[a]) / 6.0 for a in range(3)]
     tet_grads = (g0, [-v / 6.0 for v in N1], [-v / 6.0 for v in N2], [-v / 6.0 for v in N3])
     q = element_columns(X, np.ascontiguousarray(F.T))
     bc, ca, ab = cross_columns(q[1], q[2]), cross_columns(q[2], q[0]), cross_columns(q[0], q[1])
-    det = dot_columns(q[0], bc) / 6.0
     face_grads = tuple([v / 6.0 for v in h] for h in (bc, ca, ab))
-    return vol, tet_grads, det, face_grads
+    return tet_grads, face_grads
 
 
 def _gradient(m, T, tet_grads, d_vol, F, face_grads, d_det):

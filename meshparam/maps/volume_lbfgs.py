@@ -141,6 +141,7 @@ class BarrierVolumeEnergy:
         self.FT = np.ascontiguousarray(np.asarray(faces, dtype=np.int64).T)
         self._face_rows = self.FT.ravel()
         self.boundary = np.asarray(boundary, dtype=bool)
+        self._on_sphere = np.flatnonzero(self.boundary)  # integer rows index faster than the mask
         self.w = np.asarray(vol_share, dtype=np.float64) / np.sum(vol_share)
         self.c = np.asarray(face_share, dtype=np.float64) / np.sum(face_share)
         self.face_weight = float(face_weight)
@@ -162,7 +163,7 @@ class BarrierVolumeEnergy:
 
     def positions(self, x: np.ndarray):
         """The map of the flat parameters ``x`` (boundary rows put on the sphere), and those rows' lengths."""
-        return retract(x.reshape(-1, 3), self.boundary)
+        return retract(x.reshape(-1, 3), self._on_sphere)
 
     def distortion(self, x: np.ndarray) -> float:
         """The total volume distortion (6.1) of the map ``x``: ``sum_v |a_v - b_v| / 4`` over the vertex stars.
@@ -230,7 +231,7 @@ class BarrierVolumeEnergy:
         for a in range(3):
             face = np.concatenate([h0[a] * df, h1[a] * df, h2[a] * df])
             G[:, a] += np.bincount(self._face_rows, weights=face, minlength=n)
-        return E, pull_back(G, X, self.boundary, norm).ravel()
+        return E, pull_back(G, X, self._on_sphere, norm).ravel()
 
 
 def _local_damping(T, faces, boundary):
