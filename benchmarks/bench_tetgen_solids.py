@@ -36,30 +36,26 @@ STAGES = ("boundary_map", "cap_tets", "untangle", "polish", "gauss_newton", "lbf
 
 def tetgen_solid(surface: Path, cache: Path, tetgen: str) -> tuple[Path | None, str]:
     """``(<cache>/<stem>_tet.mesh, "")``, made once; ``(None, why)`` where TetGen fails."""
+    import meshio
+
     from meshparam.solid.io import write_tet_mesh
-    from meshparam.surface.io import read_surface
+    from meshparam.surface.io import read_surface, write_surface
 
     out = cache / f"{surface.stem}_tet.mesh"
     if out.exists():
         return out, ""
     work = cache / f"{surface.stem}_tetgen"
     work.mkdir(parents=True, exist_ok=True)
-    V, F = read_surface(surface)
     off = work / f"{surface.stem}.off"
-    with open(off, "w") as fh:
-        fh.write(f"OFF\n{len(V)} {len(F)} 0\n")
-        np.savetxt(fh, V, fmt="%.17g")
-        np.savetxt(fh, np.column_stack([np.full(len(F), 3), F]), fmt="%d")
+    write_surface(off, *read_surface(surface))  # OFF at %.17g, as the MANIFEST's conversion
     proc = subprocess.run([tetgen, "-pq1.5YQ", str(off)], cwd=work, capture_output=True, text=True, timeout=600)
     node, ele = work / f"{surface.stem}.1.node", work / f"{surface.stem}.1.ele"
     if proc.returncode != 0 or not (node.exists() and ele.exists()):
         shutil.rmtree(work, ignore_errors=True)
         why = (proc.stderr or proc.stdout).strip().splitlines()
         return None, f"tetgen exit {proc.returncode}: {why[-1] if why else ''}"
-    N = np.loadtxt(node, skiprows=1, comments="#", ndmin=2)
-    E = np.loadtxt(ele, skiprows=1, comments="#", dtype=np.int64, ndmin=2)
-    first = int(N[:, 0].min())  # TetGen numbers from 0 or 1, as its input did
-    write_tet_mesh(out, N[:, 1:4], E[:, 1:5] - first)
+    solid = meshio.read(node, file_format="tetgen")  # reads the .ele beside it
+    write_tet_mesh(out, solid.points, solid.cells_dict["tetra"])
     shutil.rmtree(work, ignore_errors=True)
     return out, ""
 
