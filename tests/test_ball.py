@@ -113,6 +113,29 @@ def test_cap_tets_untangled_on_the_sphere():
     np.testing.assert_array_equal(X[~boundary], U0[~boundary])  # interior rows untouched
 
 
+@pytest.mark.parametrize("seed", [28, 39])
+def test_cap_tets_held_inverted_by_their_neighbours_are_freed_by_raised_weights(monkeypatch, seed):
+    # the boundary of a ball grid jittered along the sphere: the rounds of the cap stage end at a local
+    # minimum of the penalty with a face folded; raising the weights of what is left unfolds it
+    from meshparam.maps import untangle
+
+    V, T = ball_grid(6)
+    Fb, boundary, vol, share = _boundary_setup(V, T)
+    U = normalize_solid(V, T)
+    U[boundary] /= np.linalg.norm(U[boundary], axis=1, keepdims=True)
+    U[boundary] += 0.1 * np.random.default_rng(seed).standard_normal((boundary.sum(), 3))
+    U[boundary] /= np.linalg.norm(U[boundary], axis=1, keepdims=True)
+    cap = np.flatnonzero(boundary[T].all(axis=1))
+    assert (tet_volumes(U, T[cap]) <= 0).sum() > 10
+    X, info = untangle.untangle_cap_tets(U, T, boundary, Fb, vol, share)
+    assert info["inverted_after"] == info["folded_after"] == 0 and info["escalations"] >= 1
+    assert tet_volumes(X, T[cap]).min() > 0 and folded_faces(X, Fb).size == 0
+    np.testing.assert_allclose(np.linalg.norm(X[boundary], axis=1), 1.0, atol=1e-12)
+    monkeypatch.setattr(untangle, "ESCALATION_WEIGHT", 1.0)  # the rounds alone
+    _, alone = untangle.untangle_cap_tets(U, T, boundary, Fb, vol, share)
+    assert alone["escalations"] == 0 and alone["inverted_after"] + alone["folded_after"] > 0
+
+
 def test_planted_inversions_are_untangled():
     V, T = ball_grid(6)
     Vn = normalize_solid(V, T)

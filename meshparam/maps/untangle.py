@@ -20,7 +20,9 @@ ball's volume in the source, ``c_t`` a boundary face's share of it by area, and
 when the face is unfolded on the sphere (App. B.1). With every tet positive and every boundary
 face unfolded the map is a bijection onto the inscribed polyhedron (its degree is 1). The first
 round frees only the defects' own vertices; the region grows when the penalty stops making progress
-inside it.
+inside it. Where the last round still leaves defects, the penalty weights of the elements inverted or
+folded are raised tenfold at a time, as a penalty method raises the weights of the constraints it
+violates, and the penalty minimised again near them (:data:`ESCALATION_FACTOR`).
 
 :func:`untangle_cap_tets` runs the same on the boundary map alone, before the interior is placed:
 a tet with all four corners on the boundary has the volume the boundary map gives it, and where that
@@ -59,6 +61,17 @@ PROGRESS_GAIN = 0.05
 #: iterations, positive or not (docs/decisions.md D8, D14).
 STALL_ITERATIONS = 200
 STALL_GAIN = 0.01
+#: Where the rounds end with elements still inverted or folded (a local minimum of the penalty: their
+#: neighbours' margins hold them at a small negative volume, docs/decisions.md D25), the weights of those
+#: left are multiplied by this factor and the penalty minimised again, from the best map, over its defects
+#: and :data:`ESCALATION_RINGS` rings around; each later try raises the weights of what the last one left,
+#: as long as the largest weight stays at most :data:`ESCALATION_WEIGHT` (the penalty then holds almost
+#: only the stuck elements) ...
+ESCALATION_FACTOR = 10.0
+ESCALATION_WEIGHT = 1e6
+ESCALATION_RINGS = 2
+#: ... and stops after this many tries in a row that leave no fewer defects than the best map.
+ESCALATION_PATIENCE = 3
 
 
 def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: float = MARGIN, rings: int = 1,
@@ -91,8 +104,8 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
         The untangled map (the input when there is nothing to do).
     info : dict
         ``inverted_before``, ``folded_before``, ``inverted_after``, ``folded_after``, ``rounds``,
-        ``free_vertices`` (last round), ``freed_vertices`` (in any round), ``iterations`` (L-BFGS, all
-        rounds), ``seconds``.
+        ``free_vertices`` (last round), ``freed_vertices`` (in any round), ``escalations`` (rounds with
+        raised weights), ``iterations`` (L-BFGS, all rounds), ``seconds``.
     """
     t0 = time.perf_counter()
     U = np.array(U, dtype=np.float64)
@@ -102,7 +115,7 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
     bad_t = tet_volumes(U, T) <= 0
     bad_f = face_dets(U, faces) <= 0
     info = {"inverted_before": int(bad_t.sum()), "folded_before": int(bad_f.sum()), "rounds": 0,
-            "free_vertices": 0, "freed_vertices": 0, "iterations": 0}
+            "free_vertices": 0, "freed_vertices": 0, "escalations": 0, "iterations": 0}
     if not (bad_t.any() or bad_f.any()):
         info.update(inverted_after=0, folded_after=0, seconds=time.perf_counter() - t0)
         return U, info
@@ -110,18 +123,23 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
     seeds = _defect_vertices(n, T, faces, bad_t, bad_f)
     freed = np.zeros(n, dtype=bool)
     grow_through = [T] if neighbours is None else list(neighbours)
+
+    def run_round(start, start_t, start_f, free, **kw):
+        trial, tets, tris, res = _penalty_round(start, T, faces, free, boundary, vol_src, face_share, margin=margin,
+                                                max_iterations=max_iterations, **kw)
+        info["iterations"] += int(res["iterations"])
+        # only the elements touching the moved vertices can have changed sign
+        trial_t, trial_f = start_t.copy(), start_f.copy()
+        trial_t[tets] = tet_volumes(trial, T[tets]) <= 0
+        trial_f[tris] = face_dets(trial, faces[tris]) <= 0
+        return trial, trial_t, trial_f, res
+
     for round_ in range(max_rounds):
         free = _grow(seeds, grow_through, 0 if round_ == 0 else rings * 2 ** (round_ - 1))
         freed |= free
         info.update(rounds=round_ + 1, free_vertices=int(free.sum()), freed_vertices=int(freed.sum()))
-        trial, tets, tris, res = _penalty_round(U, T, faces, free, boundary, vol_src, face_share, margin=margin,
-                                                last_chance=round_ == max_rounds - 1 or free.all(),
-                                                max_iterations=max_iterations)
-        info["iterations"] += int(res["iterations"])
-        # only the elements touching the moved vertices can have changed sign
-        trial_t, trial_f = bad_t.copy(), bad_f.copy()
-        trial_t[tets] = tet_volumes(trial, T[tets]) <= 0
-        trial_f[tris] = face_dets(trial, faces[tris]) <= 0
+        trial, trial_t, trial_f, res = run_round(U, bad_t, bad_f, free,
+                                                 last_chance=round_ == max_rounds - 1 or free.all())
         left_t, left_f = int(trial_t.sum()), int(trial_f.sum())
         log.info("untangling round %d: %d free vertices, penalty %.3g after %d iterations, %d inverted tets and "
                  "%d folded boundary faces left", round_ + 1, int(free.sum()), res["energy_after"],
@@ -131,6 +149,27 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
         if (left_t == 0 and left_f == 0) or free.all():
             break
         seeds = _defect_vertices(n, T, faces, bad_t, bad_f)
+
+    # the penalty method's continuation, each try from the best map: the weights of what the last try left
+    # inverted or folded raised; stopped when no try improves on the best or the weights get too large
+    t_weight, f_weight = np.ones(len(T)), np.ones(len(faces))
+    last_t, last_f, tries_since_best = bad_t, bad_f, 0
+    while (bad_t.any() or bad_f.any()) and tries_since_best < ESCALATION_PATIENCE and \
+            max(t_weight.max(), f_weight.max()) * ESCALATION_FACTOR <= ESCALATION_WEIGHT:
+        t_weight[last_t] *= ESCALATION_FACTOR
+        f_weight[last_f] *= ESCALATION_FACTOR
+        free = _grow(_defect_vertices(n, T, faces, bad_t, bad_f), grow_through, ESCALATION_RINGS)
+        freed |= free
+        info["escalations"] += 1
+        trial, last_t, last_f, res = run_round(U, bad_t, bad_f, free, last_chance=True, t_weight=t_weight,
+                                               f_weight=f_weight)
+        left_t, left_f = int(last_t.sum()), int(last_f.sum())
+        log.info("untangling, weights raised %d times: %d free vertices, %d iterations, %d inverted tets and %d "
+                 "folded boundary faces left", info["escalations"], int(free.sum()), res["iterations"], left_t, left_f)
+        tries_since_best += 1
+        if left_t + left_f < int(bad_t.sum() + bad_f.sum()):
+            U, bad_t, bad_f, tries_since_best = trial, last_t, last_f, 0
+    info["freed_vertices"] = int(freed.sum())
     info["inverted_after"] = int(bad_t.sum())
     info["folded_after"] = int(bad_f.sum())
     info["seconds"] = time.perf_counter() - t0
@@ -146,8 +185,11 @@ def _defect_vertices(n: int, T, faces, bad_t, bad_f) -> np.ndarray:
 
 
 def _penalty_round(U, T, faces, free, boundary, vol_src, face_share, *, margin: float, last_chance: bool,
-                   max_iterations: int):
+                   max_iterations: int, t_weight=None, f_weight=None):
     """One round of the module docstring's penalty over the ``free`` vertices: ``(trial map, tets, tris, res)``.
+
+    ``t_weight``, ``f_weight`` (per tet and per boundary face, default 1) multiply the elements' relative
+    deficits (their squares are the terms) and their edges' weights in the metric.
 
     ``tets`` and ``tris`` are the elements that touch a free vertex (the only ones whose sign can change),
     ``res`` the L-BFGS's record. The round stops as :data:`CLEAR`, :data:`POSITIVE_ITERATIONS`,
@@ -166,6 +208,9 @@ def _penalty_round(U, T, faces, free, boundary, vol_src, face_share, *, margin: 
     # each element's deficit relative to its own share: a tiny tet of a crushed limb weighs as much as any
     # other (docs/decisions.md D8)
     t_sc, f_sc = vol_src[tets], face_share[tris]
+    # each term is (weight * deficit / share)^2
+    tw = np.ones(tets.size) if t_weight is None else t_weight[tets]
+    fw = np.ones(tris.size) if f_weight is None else f_weight[tris]
     idx = np.flatnonzero(free)
     free_local = local[idx]
     on_sphere = np.flatnonzero(boundary[idx])  # rows of the free vertices on the sphere
@@ -183,12 +228,13 @@ def _penalty_round(U, T, faces, free, boundary, vol_src, face_share, *, margin: 
         state["clear"] = bool((vol >= CLEAR * t_target).all() and (det >= CLEAR * f_target).all())
         state["bad"] = int((vol <= 0).sum() + (det <= 0).sum())
         state["positive"] = state["bad"] == 0
-        s = np.maximum(0.0, t_target - vol) / t_sc
-        sf = np.maximum(0.0, f_target - det) / f_sc
+        s = np.maximum(0.0, t_target - vol) / t_sc * tw
+        sf = np.maximum(0.0, f_target - det) / f_sc * fw
         # only the elements below their margin have a gradient (the others add zeros)
         at, af = np.flatnonzero(s), np.flatnonzero(sf)
         tet_grads, face_grads = _element_gradients(X, Tl[at], Fl[af])
-        g = _gradient(m, Tl[at], tet_grads, -2.0 * s[at] / t_sc[at], Fl[af], face_grads, -2.0 * sf[af] / f_sc[af])
+        g = _gradient(m, Tl[at], tet_grads, -2.0 * s[at] / t_sc[at] * tw[at], Fl[af], face_grads,
+                      -2.0 * sf[af] / f_sc[af] * fw[af])
         return float(s @ s + sf @ sf), pull_back(g[free_local], Q, on_sphere, norm).ravel()
 
     history = []
@@ -209,8 +255,11 @@ def _penalty_round(U, T, faces, free, boundary, vol_src, face_share, *, margin: 
         return bool(len(history) > STALL_ITERATIONS and history[-1] > (1.0 - STALL_GAIN) *
                     history[-1 - STALL_ITERATIONS])
 
-    x, res = preconditioned_lbfgs(energy, U[idx].ravel(), _free_metric(Tl, Fl, free_local, m, t_sc, f_sc),
-                                  iterations=max_iterations, rel_tolerance=1e-12, callback=stop)
+    # edges weighted by w share^(-2/3), not by the terms' curvature w^2 share^(-2/3): a metric that stiff
+    # keeps the stuck elements' vertices from moving (docs/decisions.md D25)
+    metric = _free_metric(Tl, Fl, free_local, m, t_sc / tw ** 1.5, f_sc / fw ** 1.5)
+    x, res = preconditioned_lbfgs(energy, U[idx].ravel(), metric, iterations=max_iterations, rel_tolerance=1e-12,
+                                  callback=stop)
     P = x.reshape(-1, 3)
     P[on_sphere] /= np.linalg.norm(P[on_sphere], axis=1, keepdims=True)
     trial = U.copy()
