@@ -20,9 +20,10 @@ ball's volume in the source, ``c_t`` a boundary face's share of it by area, and
 when the face is unfolded on the sphere (App. B.1). With every tet positive and every boundary
 face unfolded the map is a bijection onto the inscribed polyhedron (its degree is 1). The first
 round frees only the defects' own vertices; the region grows when the penalty stops making progress
-inside it. Where the last round still leaves defects, the penalty weights of the elements inverted or
-folded are raised tenfold at a time, as a penalty method raises the weights of the constraints it
-violates, and the penalty minimised again near them (:data:`ESCALATION_FACTOR`).
+inside it. Where a wider round does not lower the count of defects, and after the last round, the penalty
+weights of the elements inverted or folded are raised tenfold at a time, as a penalty method raises the
+weights of the constraints it violates, and the penalty minimised again near them
+(:data:`ESCALATION_FACTOR`).
 
 :func:`untangle_cap_tets` runs the same on the boundary map alone, before the interior is placed:
 a tet with all four corners on the boundary has the volume the boundary map gives it, and where that
@@ -61,12 +62,12 @@ PROGRESS_GAIN = 0.05
 #: iterations, positive or not (docs/decisions.md D8, D14).
 STALL_ITERATIONS = 200
 STALL_GAIN = 0.01
-#: Where the rounds end with elements still inverted or folded (a local minimum of the penalty: their
-#: neighbours' margins hold them at a small negative volume, docs/decisions.md D25), the weights of those
-#: left are multiplied by this factor and the penalty minimised again, from the best map, over its defects
-#: and :data:`ESCALATION_RINGS` rings around; each later try raises the weights of what the last one left,
-#: as long as the largest weight stays at most :data:`ESCALATION_WEIGHT` (the penalty then holds almost
-#: only the stuck elements) ...
+#: Where a round over a wider region leaves no fewer defects than the best map, or the last round leaves any
+#: (a local minimum of the penalty: the neighbours' margins hold them at a small negative volume,
+#: docs/decisions.md D25), the weights of those left are multiplied by this factor and the penalty minimised
+#: again, from the best map, over its defects and :data:`ESCALATION_RINGS` rings around; each later try
+#: raises the weights of what the last one left, as long as the largest weight stays at most
+#: :data:`ESCALATION_WEIGHT` (the penalty then holds almost only the stuck elements) ...
 ESCALATION_FACTOR = 10.0
 ESCALATION_WEIGHT = 1e6
 ESCALATION_RINGS = 2
@@ -134,6 +135,30 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
         trial_f[tris] = face_dets(trial, faces[tris]) <= 0
         return trial, trial_t, trial_f, res
 
+    def raise_weights(U, bad_t, bad_f):
+        # the penalty method's continuation, each try from the best map: the weights of what the last try
+        # left inverted or folded raised; stopped when no try improves on the best or the weights get too large
+        t_weight, f_weight = np.ones(len(T)), np.ones(len(faces))
+        last_t, last_f, tries_since_best = bad_t, bad_f, 0
+        while (bad_t.any() or bad_f.any()) and tries_since_best < ESCALATION_PATIENCE and \
+                max(t_weight.max(), f_weight.max()) * ESCALATION_FACTOR <= ESCALATION_WEIGHT:
+            t_weight[last_t] *= ESCALATION_FACTOR
+            f_weight[last_f] *= ESCALATION_FACTOR
+            free = _grow(_defect_vertices(n, T, faces, bad_t, bad_f), grow_through, ESCALATION_RINGS)
+            freed[free] = True
+            info["escalations"] += 1
+            trial, last_t, last_f, res = run_round(U, bad_t, bad_f, free, last_chance=True, t_weight=t_weight,
+                                                   f_weight=f_weight)
+            left_t, left_f = int(last_t.sum()), int(last_f.sum())
+            log.info("untangling, weights raised %d times: %d free vertices, %d iterations, %d inverted tets and "
+                     "%d folded boundary faces left", info["escalations"], int(free.sum()), res["iterations"],
+                     left_t, left_f)
+            tries_since_best += 1
+            if left_t + left_f < int(bad_t.sum() + bad_f.sum()):
+                U, bad_t, bad_f, tries_since_best = trial, last_t, last_f, 0
+        return U, bad_t, bad_f
+
+    raised_on = None  # the best map the weights were last raised from
     for round_ in range(max_rounds):
         free = _grow(seeds, grow_through, 0 if round_ == 0 else rings * 2 ** (round_ - 1))
         freed |= free
@@ -144,31 +169,23 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
         log.info("untangling round %d: %d free vertices, penalty %.3g after %d iterations, %d inverted tets and "
                  "%d folded boundary faces left", round_ + 1, int(free.sum()), res["energy_after"],
                  res["iterations"], left_t, left_f)
-        if left_t + left_f < int(bad_t.sum() + bad_f.sum()):
+        progress = left_t + left_f < int(bad_t.sum() + bad_f.sum())
+        if progress:
             U, bad_t, bad_f = trial, trial_t, trial_f
         if (left_t == 0 and left_f == 0) or free.all():
             break
+        if 0 < round_ < max_rounds - 1 and not progress and raised_on is not U:
+            # a wider region did not help: try the raised weights now, kept only where they clear every defect
+            # (a partial result would change the start of the wider rounds, which often do better); after the
+            # last round their best is kept
+            raised_on = U
+            R, R_t, R_f = raise_weights(U, bad_t, bad_f)
+            if not (R_t.any() or R_f.any()):
+                U, bad_t, bad_f = R, R_t, R_f
+                break
         seeds = _defect_vertices(n, T, faces, bad_t, bad_f)
-
-    # the penalty method's continuation, each try from the best map: the weights of what the last try left
-    # inverted or folded raised; stopped when no try improves on the best or the weights get too large
-    t_weight, f_weight = np.ones(len(T)), np.ones(len(faces))
-    last_t, last_f, tries_since_best = bad_t, bad_f, 0
-    while (bad_t.any() or bad_f.any()) and tries_since_best < ESCALATION_PATIENCE and \
-            max(t_weight.max(), f_weight.max()) * ESCALATION_FACTOR <= ESCALATION_WEIGHT:
-        t_weight[last_t] *= ESCALATION_FACTOR
-        f_weight[last_f] *= ESCALATION_FACTOR
-        free = _grow(_defect_vertices(n, T, faces, bad_t, bad_f), grow_through, ESCALATION_RINGS)
-        freed |= free
-        info["escalations"] += 1
-        trial, last_t, last_f, res = run_round(U, bad_t, bad_f, free, last_chance=True, t_weight=t_weight,
-                                               f_weight=f_weight)
-        left_t, left_f = int(last_t.sum()), int(last_f.sum())
-        log.info("untangling, weights raised %d times: %d free vertices, %d iterations, %d inverted tets and %d "
-                 "folded boundary faces left", info["escalations"], int(free.sum()), res["iterations"], left_t, left_f)
-        tries_since_best += 1
-        if left_t + left_f < int(bad_t.sum() + bad_f.sum()):
-            U, bad_t, bad_f, tries_since_best = trial, last_t, last_f, 0
+    if (bad_t.any() or bad_f.any()) and raised_on is not U:
+        U, bad_t, bad_f = raise_weights(U, bad_t, bad_f)
     info["freed_vertices"] = int(freed.sum())
     info["inverted_after"] = int(bad_t.sum())
     info["folded_after"] = int(bad_f.sum())
