@@ -105,7 +105,7 @@ def untangle_ball_map(U, T, boundary, faces, vol_src, face_share, *, margin: flo
         The untangled map (the input when there is nothing to do).
     info : dict
         ``inverted_before``, ``folded_before``, ``inverted_after``, ``folded_after``, ``rounds``,
-        ``free_vertices`` (last round), ``freed_vertices`` (in any round), ``escalations`` (rounds with
+        ``free_vertices`` (last round), ``freed_vertices`` (in any round), ``escalations`` (tries with
         raised weights), ``iterations`` (L-BFGS, all rounds), ``seconds``.
     """
     t0 = time.perf_counter()
@@ -272,8 +272,8 @@ def _penalty_round(U, T, faces, free, boundary, vol_src, face_share, *, margin: 
         return bool(len(history) > STALL_ITERATIONS and history[-1] > (1.0 - STALL_GAIN) *
                     history[-1 - STALL_ITERATIONS])
 
-    # edges weighted by w share^(-2/3), not by the terms' curvature w^2 share^(-2/3): a metric that stiff
-    # keeps the stuck elements' vertices from moving (docs/decisions.md D25)
+    # edges weighted by w share^(-2/3), not by the terms' curvature w^2 share^(-2/3) (with it knight's cap
+    # stage took 9 tries against 6, docs/decisions.md D25)
     metric = _free_metric(Tl, Fl, free_local, m, t_sc / tw ** 1.5, f_sc / fw ** 1.5)
     x, res = preconditioned_lbfgs(energy, U[idx].ravel(), metric, iterations=max_iterations, rel_tolerance=1e-12,
                                   callback=stop)
