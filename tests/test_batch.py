@@ -22,6 +22,7 @@ pd = pytest.importorskip("pandas")
 from conftest import MESHES, icosphere, needs_meshes  # noqa: E402
 
 from meshparam import batch  # noqa: E402
+from meshparam.batch import child  # noqa: E402
 from meshparam.cli import main  # noqa: E402
 from meshparam.surface.io import read_surface, write_surface  # noqa: E402
 
@@ -360,6 +361,27 @@ def test_killed_worker_is_retried(tmp_path, client):
     while alive(killed["child_pid"]) and time.time() < deadline:
         time.sleep(0.05)
     assert not alive(killed["child_pid"])
+    # the killed worker could not remove its mesh's TMPDIR; the retry on this machine did
+    import tempfile
+
+    prefix = f"{child.TMP_PREFIX}{killed['worker_pid']}-"
+    assert not [p for p in os.listdir(tempfile.gettempdir()) if p.startswith(prefix)]
+
+
+def test_orphaned_tmpdirs_of_dead_workers_are_removed(tmp_path):
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    names = {"dead": f"{child.TMP_PREFIX}{dead.pid}-3-abc", "alive": f"{child.TMP_PREFIX}{os.getppid()}-0-abc",
+             "own": f"{child.TMP_PREFIX}{os.getpid()}-1-abc", "old_format": f"{child.TMP_PREFIX}0-03msd89r",
+             "other": "meshparam-other-12-3-x"}
+    for name in names.values():
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "left.txt").write_text("x")
+    (tmp_path / f"{child.TMP_PREFIX}{dead.pid}-4-file").write_text("not a folder")
+    removed = child.remove_orphaned_tmpdirs(str(tmp_path))
+    assert removed == [names["dead"]]
+    assert sorted(os.listdir(tmp_path)) == sorted([*(v for k, v in names.items() if k != "dead"),
+                                                   f"{child.TMP_PREFIX}{dead.pid}-4-file"])
 
 
 def _dask_cli(what: str) -> list[str]:

@@ -25,6 +25,8 @@ RUNNING_DIR = ".meshparam-batch"
 #: Environment of the child processes: one BLAS / OpenMP / PoCL thread each (DESIGN.md section 7).
 CHILD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
              "POCL_MAX_PTHREAD_COUNT": "1", "POCL_CPU_MAX_CU_COUNT": "1"}
+#: Prefix of a mesh's TMPDIR, followed by the worker's PID: ``meshparam-batch-<pid>-<index>-``.
+TMP_PREFIX = "meshparam-batch-"
 
 
 
@@ -204,6 +206,42 @@ def _pipeline_report(path: Path) -> dict:
     return out
 
 
+def _pid_dead(pid: int) -> bool:
+    """Whether no process ``pid`` runs on this machine: none exists, or a zombie (killed, not yet reaped).
+    One of another user counts as alive."""
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except (PermissionError, OverflowError):
+        return False
+    try:  # Linux: the state follows the parenthesised command name
+        return Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[0] == "Z"
+    except (OSError, IndexError):
+        return False
+
+
+def remove_orphaned_tmpdirs(root: str | None = None) -> list[str]:
+    """Remove the mesh TMPDIRs under ``root`` (the temp folder) whose worker process is gone; their names.
+
+    A worker killed outright (SIGKILL, the OOM killer) cannot remove its mesh's TMPDIR; the next mesh on the
+    same machine does. Only folders named ``meshparam-batch-<pid>-<index>-*`` whose PID no longer runs.
+    """
+    root = root or tempfile.gettempdir()
+    removed = []
+    pattern = re.compile(re.escape(TMP_PREFIX) + r"(\d+)-\d+-")
+    with contextlib.suppress(OSError):
+        for entry in os.scandir(root):
+            match = pattern.match(entry.name)
+            if (match and int(match.group(1)) != os.getpid() and entry.is_dir(follow_symlinks=False)
+                    and _pid_dead(int(match.group(1)))):
+                shutil.rmtree(entry.path, ignore_errors=True)
+                removed.append(entry.name)
+    return removed
+
+
 def run_mesh(task: dict) -> dict:
     """Run one mesh of a batch (on a Dask worker); returns its summary row."""
     src, out, report = Path(task["input"]), Path(task["output"]), Path(task["report"])
@@ -227,7 +265,8 @@ def run_mesh(task: dict) -> dict:
     while True:
         attempts += 1
         # a TMPDIR of the mesh's own (fTetWild's folders): removed whatever the child left
-        tmpdir = Path(tempfile.mkdtemp(prefix=f"meshparam-batch-{task['index']}-"))
+        remove_orphaned_tmpdirs()
+        tmpdir = Path(tempfile.mkdtemp(prefix=f"{TMP_PREFIX}{os.getpid()}-{task['index']}-"))
         try:
             code, status, stderr, wall, peak = _launch(task["argv"], timeout=task["timeout"],
                                                        memory_limit=task["memory_limit"], running=running,
