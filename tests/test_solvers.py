@@ -39,6 +39,32 @@ def test_changing_fixed_sets_match_reference(backend):
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
+def test_kept_factorizations_are_reused_until_released(backend):
+    V, F = icosphere(3)
+    P = LaplacianPattern(F, V.shape[0])
+    data = P.assemble_data(cotangent_corner_weights(V, F))
+    solver = DirichletSolver(P, solver=backend)
+    fixed = V[:, 2] < 0.2
+    x = np.random.default_rng(2).standard_normal((V.shape[0], 2))
+    first = solver.solve(data, fixed, x, reuse="k")
+    assert np.array_equal(solver.solve(data, fixed, x, reuse="k"), first) and solver.factorizations == 1
+    solver.release()
+    assert np.abs(solver.solve(data, fixed, x, reuse="k") - first).max() < 1e-12 and solver.factorizations == 2
+
+
+def test_cem_keeps_no_factorization_after_its_iterations():
+    # the two factors of (4.4)'s frozen sets would otherwise stay alive through SEM (1.1 GB at 1.59M faces)
+    from meshparam.maps.common import prepare_surface
+    from meshparam.maps.conformal import conformal_core
+
+    V, F = icosphere(3)
+    V = V * np.array([1.0, 1.0, 1.6])
+    V, F, Vn, orientation = prepare_surface(V, F, validate=True, name="egg")
+    _, _, dsolver, _ = conformal_core(V, F, Vn, orientation, max_iterations=50, tolerance=1e-3, radius=1.5,
+                                      mobius=False, solver="auto", history=[], timings={})
+    assert dsolver.factorizations >= 3 and not dsolver._cache
+
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_harmonic_functions_are_reproduced(backend):
     # a linear function is discrete-harmonic on a planar grid: fixing the border reproduces it
     k = 12

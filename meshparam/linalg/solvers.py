@@ -164,6 +164,11 @@ class DirichletSolver:
         return out[:, 0] if squeeze else out
 
 
+    def release(self) -> None:
+        """Drop the factorizations kept under ``reuse`` keys (the symbolic analysis stays): CEM's two take 1.1 GB
+        at 1.59M faces, which the equiareal map after it would otherwise carry through its Gauss-Newton steps."""
+        self._cache.clear()
+
     def _factor(self, data, fixed, free, A_full):
         """Numeric factorization for the set ``fixed``: (factor, None) on the full pattern with the rows and
         columns of B replaced by the identity, or (factor, free indices) of the sliced block ``A_II``.
@@ -227,7 +232,8 @@ SLICE_FRACTION = 0.5
 def cholmod_analyze(A, ordering: str = "amd"):
     """CHOLMOD's supernodal symbolic analysis of ``A`` with a fill-reducing ``ordering``.
 
-    ``"amd"`` suits surface (2-D) patterns; ``"metis"`` (nested dissection) halves the fill and the
+    ``"amd"`` suits surface (2-D) patterns up to about 150K vertices (above, METIS for the 2 x 2 block systems:
+    :data:`meshparam.maps.gauss_newton.METIS_SURFACE_VERTICES`); ``"metis"`` (nested dissection) halves the fill and the
     factorization time of volumetric 3 x 3 block systems (measured: 2.3 s -> 1.15 s on a 59K-unknown
     Gauss-Newton matrix of a 105K-tet solid). Falls back to AMD where CHOLMOD was built without METIS.
     """

@@ -29,7 +29,7 @@ from ..linalg.threads import serial_blas
 from ..progress import advance
 from ..surface.laplacian import LaplacianPattern, cotangent_corner_weights
 from .area_newton import log_area_jacobian
-from .gauss_newton import BlockSystem
+from .gauss_newton import BlockSystem, surface_block_ordering
 from .lbfgs import two_loop
 
 __all__ = ["refine_area_lbfgs", "ratio_energy"]
@@ -171,7 +171,8 @@ class _GaussNewtonMetric:
         self.F = np.asarray(F)
         self.FT = np.ascontiguousarray(self.F.T)
         self.pattern = LaplacianPattern(self.F, n)
-        self.system = BlockSystem(self.pattern, self.pattern.face_pair_positions(), 2)
+        self.system = BlockSystem(self.pattern, self.pattern.face_pair_positions(), 2,
+                                  ordering=surface_block_ordering(n))
 
     def update(self, U, r):
         J, a, self.T1, self.T2 = log_area_jacobian(U, self.FT)

@@ -25,7 +25,15 @@ from ..geometry import corner_edges, cross_columns, dot_columns, element_columns
 from ..linalg.solvers import SolverName
 from ..surface.bijectivity import face_dets, folded_faces
 from ..surface.laplacian import LaplacianPattern, cotangent_corner_weights
-from .gauss_newton import CLIP_START, BlockSystem, damp_until_valid, descend, element_gradient, vertex_element_incidence
+from .gauss_newton import (
+    CLIP_START,
+    BlockSystem,
+    damp_until_valid,
+    descend,
+    element_gradient,
+    surface_block_ordering,
+    vertex_element_incidence,
+)
 
 log = logging.getLogger(__name__)
 
@@ -99,7 +107,8 @@ class SphereAreaGaussNewton:
         self.s = source_areas
         self.mu = regularization
         self.clip = CLIP_START
-        self.system = BlockSystem(pattern, pattern.face_pair_positions(), 2, solver=solver)
+        self.system = BlockSystem(pattern, pattern.face_pair_positions(), 2, solver=solver,
+                                  ordering=surface_block_ordering(pattern.n))
         self._FT = np.ascontiguousarray(np.asarray(F).T)
 
     def direction(self, U: np.ndarray) -> np.ndarray:

@@ -141,6 +141,7 @@ def cem_iterations(Vn, F, pattern, solver, L_data, *, max_iterations, tolerance,
         if stalled >= 2:
             break
         h, area_g = hn, area_f
+    solver.release()  # the two factorizations of the frozen sets serve no later solve
     return best
 
 

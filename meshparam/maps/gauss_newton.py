@@ -28,6 +28,19 @@ log = logging.getLogger(__name__)
 STEP_LENGTHS = (1.0, 0.5, 0.25, 0.125, 0.0625)
 #: Bounds of the trust region on the residual (no step aims at more than a factor e^clip).
 CLIP_START, CLIP_MIN, CLIP_MAX = 0.5, 0.125, 8.0
+#: Surface block systems (2 x 2) of more vertices than this are ordered by METIS instead of AMD (measured on
+#: bulldog_100k split once and twice, the equiareal map: at 199K vertices the same time and 11 % less peak memory,
+#: at 797K the Gauss-Newton stage 93 -> 75 s and the peak 4.47 -> 3.75 GB; at 50K vertices 5 % slower).
+METIS_SURFACE_VERTICES = 150_000
+#: Values of the per-element outer products that :meth:`BlockSystem.blocks` holds at once (32 MiB): at 1.59M faces
+#: the whole product was 438 MB, and its 0/1 gather matrix 185 MB more.
+BLOCK_CHUNK = 1 << 22
+
+
+def surface_block_ordering(n: int) -> str:
+    """The fill-reducing ordering of a surface's 2 x 2 block system on ``n`` vertices
+    (:data:`METIS_SURFACE_VERTICES`)."""
+    return "metis" if n > METIS_SURFACE_VERTICES else "amd"
 
 
 def vertex_element_incidence(E: np.ndarray, n: int) -> sp.csr_matrix:
@@ -122,18 +135,21 @@ class BlockSystem:
         self.P = pattern
         self.b = block
         self.ordering = ordering
-        self._pairs = pairs.reshape(pairs.shape[0], -1).ravel()
-        # element-corner-pair -> pattern position as a 0/1 matrix: one sparse product gathers all b * b
-        # block components (twice as fast as b * b bincounts; docs/decisions.md D14)
-        self._scatter = sp.csr_matrix((np.ones(self._pairs.size), (self._pairs, np.arange(self._pairs.size))),
-                                      shape=(pattern.nnz, self._pairs.size))
+        m = pairs.shape[0]
+        index = np.int32 if pattern.nnz * block * block < 2**31 else np.int64
+        # element-corner-pair -> pattern position; blocks() adds each chunk of elements' b * b components
+        # into the pattern in element order (the sums of a 0/1 product, without its matrix)
+        self._pairs = np.ascontiguousarray(pairs.reshape(m, -1), dtype=index)
         n, b = pattern.n, block
         # the pattern is symmetric, so its CSC arrays are also the CSR arrays of a BSR matrix; the
         # probe gives, once, where each BSR value lands in CSC order
         probe = sp.bsr_matrix((np.arange(pattern.nnz * b * b, dtype=float).reshape(-1, b, b) + 1.0,
                                pattern.indices, pattern.indptr), shape=(b * n, b * n)).tocsc()
         probe.sort_indices()
-        self._perm = (probe.data - 1.0).astype(np.int64)
+        # the BSR view reads the CSC pattern transposed, so each block goes in transposed: that transpose
+        # is composed into the gather, one index array over the blocks' flat values
+        k, r = np.divmod((probe.data - 1.0).astype(np.int64), b * b)
+        self._perm = (k * (b * b) + (r % b) * b + r // b).astype(index)
         self._indices, self._indptr = probe.indices, probe.indptr
         self.backend = resolve_solver(solver)
         self._symbolic = None
@@ -150,8 +166,15 @@ class BlockSystem:
         """
         P, b = self.P, self.b
         m, c, _ = J.shape
-        outer = np.einsum("kap,kbq->kabpq", J, J * w[:, None, None]).reshape(m * c * c, b * b)
-        data = np.ascontiguousarray(self._scatter @ outer).reshape(P.nnz, b, b)
+        data = np.zeros((b * b, P.nnz))
+        step = max(1, BLOCK_CHUNK // (c * c * b * b))
+        for lo in range(0, m, step):
+            Jc = J[lo:lo + step]
+            outer = np.einsum("kap,kbq->kabpq", Jc, Jc * w[lo:lo + step, None, None]).reshape(-1, b * b)
+            rows = self._pairs[lo:lo + step].ravel()
+            for q in range(b * b):  # in place, one term after another: the sums of the 0/1 product, to the bit
+                np.add.at(data[q], rows, outer[:, q])
+        data = np.ascontiguousarray(data.T).reshape(P.nnz, b, b)
         diag_gn = np.abs(np.einsum("kii->ki", data[P.diag_pos])).mean()
         scale = mu * diag_gn / max(np.abs(smoothing[P.diag_pos]).mean(), 1e-300)
         for q in range(b):
@@ -163,9 +186,7 @@ class BlockSystem:
         """Factor the block system ``blocks`` (nnz, b, b): a function ``rhs (n, b) -> solution (n, b)``,
         valid until the next factorization."""
         n, b = self.P.n, self.b
-        # the BSR view reads the CSC pattern transposed, so each block goes in transposed
-        H = sp.csc_matrix((blocks.transpose(0, 2, 1).reshape(-1)[self._perm], self._indices, self._indptr),
-                          shape=(b * n, b * n))
+        H = sp.csc_matrix((blocks.reshape(-1)[self._perm], self._indices, self._indptr), shape=(b * n, b * n))
         t0 = time.perf_counter()
         if self.backend == "cholmod":
             from sksparse.cholmod import CholmodError
