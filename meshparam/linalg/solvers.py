@@ -165,8 +165,8 @@ class DirichletSolver:
 
 
     def release(self) -> None:
-        """Drop the factorizations kept under ``reuse`` keys (the symbolic analysis stays): CEM's two take 1.1 GB
-        at 1.59M faces, which the equiareal map after it would otherwise carry through its Gauss-Newton steps."""
+        """Drop the factorizations kept under ``reuse`` keys (the symbolic analysis stays), once no later solve
+        needs them: CEM's two would otherwise stay alive through the polish and SEM (docs/decisions.md D26)."""
         self._cache.clear()
 
     def _factor(self, data, fixed, free, A_full):

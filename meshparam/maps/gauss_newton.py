@@ -28,12 +28,10 @@ log = logging.getLogger(__name__)
 STEP_LENGTHS = (1.0, 0.5, 0.25, 0.125, 0.0625)
 #: Bounds of the trust region on the residual (no step aims at more than a factor e^clip).
 CLIP_START, CLIP_MIN, CLIP_MAX = 0.5, 0.125, 8.0
-#: Surface block systems (2 x 2) of more vertices than this are ordered by METIS instead of AMD (measured on
-#: bulldog_100k split once and twice, the equiareal map: at 199K vertices the same time and 11 % less peak memory,
-#: at 797K the Gauss-Newton stage 93 -> 75 s and the peak 4.47 -> 3.75 GB; at 50K vertices 5 % slower).
+#: Surface block systems (2 x 2) of more vertices than this are ordered by METIS instead of AMD (less fill and
+#: time from here on; docs/decisions.md D26).
 METIS_SURFACE_VERTICES = 150_000
-#: Values of the per-element outer products that :meth:`BlockSystem.blocks` holds at once (32 MiB): at 1.59M faces
-#: the whole product was 438 MB, and its 0/1 gather matrix 185 MB more.
+#: Values of the per-element outer products that :meth:`BlockSystem.blocks` holds at once (32 MiB; D26).
 BLOCK_CHUNK = 1 << 22
 
 
