@@ -10,6 +10,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path, PurePosixPath
 
@@ -334,6 +335,9 @@ def test_killed_worker_is_retried(tmp_path, client):
                 except ValueError:
                     continue
                 killed.update(pids)
+                # the mesh's TMPDIR, which the killed worker cannot remove
+                prefix = f"{child.TMP_PREFIX}{pids['worker_pid']}-"
+                killed["tmpdirs"] = [p for p in os.listdir(tempfile.gettempdir()) if p.startswith(prefix)]
                 os.kill(pids["worker_pid"], signal.SIGKILL)
                 return
             time.sleep(0.02)
@@ -362,10 +366,8 @@ def test_killed_worker_is_retried(tmp_path, client):
         time.sleep(0.05)
     assert not alive(killed["child_pid"])
     # the killed worker could not remove its mesh's TMPDIR; the retry on this machine did
-    import tempfile
-
-    prefix = f"{child.TMP_PREFIX}{killed['worker_pid']}-"
-    assert not [p for p in os.listdir(tempfile.gettempdir()) if p.startswith(prefix)]
+    assert len(killed["tmpdirs"]) == 1
+    assert not (Path(tempfile.gettempdir()) / killed["tmpdirs"][0]).exists()
 
 
 def test_orphaned_tmpdirs_of_dead_workers_are_removed(tmp_path):

@@ -208,17 +208,33 @@ def test_mobius_balance_centres_the_barycentre_with_the_analytic_jacobian():
     np.testing.assert_allclose(np.linalg.norm(X, axis=1), 1.0, atol=1e-12)
 
 
+def _solves_the_dense_system(system, P, E, J, w, smoothing, blocks, scale, rng):
+    """Whether ``system``'s solve with ``blocks`` solves ``sum_e w_e J_e J_e^T + scale (L kron I_b)`` built
+    densely, corner by corner, from the elements ``E``."""
+    n, b = P.n, J.shape[2]
+    H = np.zeros((b * n, b * n))
+    for e in range(len(E)):
+        for a in range(E.shape[1]):
+            for c in range(E.shape[1]):
+                ia, ic = E[e, a], E[e, c]
+                H[b * ia:b * ia + b, b * ic:b * ic + b] += w[e] * np.outer(J[e, a], J[e, c])
+    H += scale * np.kron(P.matrix(smoothing).toarray(), np.eye(b)) + 1e-12 * scale * np.eye(b * n)
+    rhs = rng.standard_normal((n, b))
+    y = system.solve(blocks, rhs, what="test")
+    return np.allclose(H @ y.ravel(), rhs.ravel(), rtol=0, atol=1e-9 * np.abs(rhs).max() * np.abs(H).max())
+
+
 @pytest.mark.parametrize("chunk,ordering", [(None, "amd"), (7 * 36, "amd"), (7 * 36, "metis")])
 def test_gauss_newton_block_system_matches_a_dense_assembly(monkeypatch, chunk, ordering):
     # sum_e w_e J_e J_e^T + mu' (L kron I_2) assembled on the pattern and solved, against the same matrix
-    # built densely corner by corner; assembled 7 faces at a time, the blocks are the same to the bit
+    # built densely; assembled 7 faces at a time, the blocks are those of one chunk to the bit
     from meshparam.maps import gauss_newton
     from meshparam.maps.gauss_newton import BlockSystem
     from meshparam.surface.laplacian import LaplacianPattern, cotangent_corner_weights
 
     V, F = icosphere(1)
-    n, m, b = len(V), len(F), 2
-    P = LaplacianPattern(F, n)
+    m, b = len(F), 2
+    P = LaplacianPattern(F, len(V))
     rng = np.random.default_rng(5)
     J = rng.standard_normal((m, 3, b))
     w = rng.uniform(0.5, 2.0, m)
@@ -228,20 +244,8 @@ def test_gauss_newton_block_system_matches_a_dense_assembly(monkeypatch, chunk, 
         monkeypatch.setattr(gauss_newton, "BLOCK_CHUNK", chunk)
     system = BlockSystem(P, P.face_pair_positions(), b, ordering=ordering)
     blocks, scale = system.blocks(J, w, smoothing, 0.1)
-    assert np.array_equal(blocks, whole)
-    H = np.zeros((b * n, b * n))
-    for e in range(m):
-        for a in range(3):
-            for c in range(3):
-                ia, ic = F[e, a], F[e, c]
-                H[b * ia:b * ia + b, b * ic:b * ic + b] += w[e] * np.outer(J[e, a], J[e, c])
-    L = P.matrix(smoothing).toarray()
-    H += scale * np.kron(L, np.eye(b)) + 1e-12 * scale * np.eye(b * n)
-    rhs = rng.standard_normal((n, b))
-    y = system.solve(blocks, rhs, what="test")
-    np.testing.assert_allclose(H @ y.ravel(), rhs.ravel(), atol=1e-9 * np.abs(rhs).max() * np.abs(H).max())
-    assert scale > 0
-
+    assert np.array_equal(blocks, whole) and scale > 0
+    assert _solves_the_dense_system(system, P, F, J, w, smoothing, blocks, scale, rng)
 
 
 def test_gauss_newton_block_system_of_tets_matches_a_dense_assembly(monkeypatch):
@@ -253,8 +257,8 @@ def test_gauss_newton_block_system_of_tets_matches_a_dense_assembly(monkeypatch)
     from meshparam.solid.laplacian import TetLaplacianPattern
 
     V, T = cube_grid(2)
-    n, k, b = len(V), len(T), 3
-    P = TetLaplacianPattern(T, n)
+    k, b = len(T), 3
+    P = TetLaplacianPattern(T, len(V))
     monkeypatch.setattr(gauss_newton, "BLOCK_CHUNK", 5 * 144)
     system = BlockSystem(P, P.tet_pair_positions(T), b, solver="scipy")
     rng = np.random.default_rng(7)
@@ -262,16 +266,8 @@ def test_gauss_newton_block_system_of_tets_matches_a_dense_assembly(monkeypatch)
     w = rng.uniform(0.5, 2.0, k)
     smoothing = P.assemble_data(np.ones((k, 6)))  # the graph Laplacian of the tets' edges
     blocks, scale = system.blocks(J, w, smoothing, 0.1)
-    H = np.zeros((b * n, b * n))
-    for e in range(k):
-        for a in range(4):
-            for c in range(4):
-                ia, ic = T[e, a], T[e, c]
-                H[b * ia:b * ia + b, b * ic:b * ic + b] += w[e] * np.outer(J[e, a], J[e, c])
-    H += scale * np.kron(P.matrix(smoothing).toarray(), np.eye(b)) + 1e-12 * scale * np.eye(b * n)
-    rhs = rng.standard_normal((n, b))
-    y = system.solve(blocks, rhs, what="test")
-    np.testing.assert_allclose(H @ y.ravel(), rhs.ravel(), atol=1e-9 * np.abs(rhs).max() * np.abs(H).max())
+    assert _solves_the_dense_system(system, P, T, J, w, smoothing, blocks, scale, rng)
+
 
 def test_best_angle_options_on_the_icosphere_and_spot(ico3):
     """The intrinsic Delaunay Laplacian and the angle Möbius search keep the analytic case (an

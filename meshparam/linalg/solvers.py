@@ -163,7 +163,6 @@ class DirichletSolver:
         out = np.where(fixed[:, None], x, sol)
         return out[:, 0] if squeeze else out
 
-
     def release(self) -> None:
         """Drop the factorizations kept under ``reuse`` keys (the symbolic analysis stays), once no later solve
         needs them: CEM's two would otherwise stay alive through the polish and SEM (docs/decisions.md D26)."""
